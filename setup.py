@@ -1,0 +1,43 @@
+"""ament_python package set-up for usv_formation (also a plain pip-installable package)."""
+
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+PACKAGE = "usv_formation"
+
+
+def data_tree(folder):
+    """Install every file of ``folder`` under share/usv_formation/<folder>, keeping sub-folders."""
+    out = {}
+    for path in glob(os.path.join(folder, "**", "*"), recursive=True):
+        if os.path.isfile(path):
+            out.setdefault(os.path.join("share", PACKAGE, os.path.dirname(path)), []).append(path)
+    return sorted(out.items())
+
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "bench"]),
+    package_data={PACKAGE: ["models/*"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+    ]
+    + data_tree("params")
+    + data_tree("msg_docs"),
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="usv_formation maintainers",
+    maintainer_email="maintainers@usv-formation.org",
+    description="USV formation navigation with hybrid deep RL (G-PPO + MHA-MAPPO), ROS 2 Jazzy.",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "usv-formation = usv_formation.cli:main",
+        ],
+    },
+)

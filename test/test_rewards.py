@@ -1,0 +1,94 @@
+"""Leader and follower rewards (eqs. 17-23) against hand-worked values with Table 1's numbers."""
+
+import textwrap
+
+import numpy as np
+import pytest
+
+from usv_formation.core import rewards as rw
+from usv_formation.core.params import ParameterError
+
+LP, FP = rw.load_reward_params()
+
+
+def test_table1_values_are_loaded():
+    assert (LP.lidar_range, LP.safe_distance, LP.lambda_s1, LP.lambda_s2) == (60.0, 50.4, 1.04, 1.62)
+    assert (FP.emergency_distance, FP.lambda_e, FP.tolerance_error, FP.max_error) == (20.7, 1.88, 0.5, 2.0)
+    assert (FP.lambda_c, FP.lambda_v1, FP.lambda_v2) == (1.04, 0.77, 1.25)
+
+
+def test_eq17_safety_paper_form():
+    d = np.array([60.0, 55.0, 50.4, 30.0, 3.0])
+    # >= R: 0; S1 <= d < R: -1.04 d; d < S1: +1.62 d
+    np.testing.assert_allclose(rw.leader_safety_reward(d, LP), [0.0, -57.2, -52.416, 48.6, 4.86])
+
+
+def test_eq17_safety_shaped_form():
+    p = rw.LeaderRewardParams(safety_form="shaped")
+    np.testing.assert_allclose(rw.leader_safety_reward([60.0, 50.4, 30.0], p), [0.0, 0.0, -1.62 * 20.4])
+
+
+def test_leader_compound():
+    tot, parts = rw.leader_reward(100.0, 98.0, 0.0, 60.0, False, False, LP)
+    assert tot == pytest.approx(2.0 * 2.0 + 0.5 * 1.0 + 0.0)
+    tot, _ = rw.leader_reward(100.0, 98.0, np.pi, 60.0, False, True, LP)
+    assert tot == pytest.approx(4.0 - 0.5 + 200.0)
+    tot, parts = rw.leader_reward(100.0, 98.0, 0.0, 1.0, True, False, LP)
+    assert tot == -1000.0 and parts["collision"] == -1000.0
+
+
+def test_eq18_formation_error():
+    e = np.array([0.0, 0.5, 1.0, 1.99, 2.0, 5.0, 1.0])
+    dm = np.array([30, 30, 30, 30, 30, 30, 10.0])
+    np.testing.assert_allclose(rw.formation_error_reward(e, dm, FP), [3, 3, -1.88, -1.88 * 1.99, -10, -10, 0])
+
+
+def test_eq21_speed():
+    v = 3.0
+    v_new = np.array([3.0, 3.5, 2.5, 4.0, 2.0, 4.0])
+    dm = np.array([30, 30, 30, 30, 30, 10.0])
+    np.testing.assert_allclose(rw.speed_reward(v_new, v, dm, FP), [1, 1, 1, -0.77, -1.25, 0])
+
+
+def test_eq22_collision_avoidance():
+    np.testing.assert_allclose(rw.collision_avoidance_reward([10.0, 25.0, 20.7, 1.0], [False, False, False, True], FP),
+                               [-10.4, 0.0, 0.0, -1000.0])
+    p = rw.FollowerRewardParams(proximity_form="shaped")
+    assert rw.collision_avoidance_reward(10.0, False, p) == pytest.approx(-1.04 * 10.7)
+
+
+def test_eq23_sum():
+    tot, parts = rw.follower_reward(0.3, 3.2, 3.0, 30.0, False, FP)
+    assert tot == pytest.approx(3 + 1 + 0)
+    tot, parts = rw.follower_reward(0.3, 3.2, 3.0, 10.0, False, FP)  # emergency: only R_c
+    assert tot == pytest.approx(-10.4) and parts["formation"] == 0 and parts["speed"] == 0
+
+
+def _write(tmp_path, body):
+    p = tmp_path / "training.yaml"
+    p.write_text(textwrap.dedent(body))
+    return p
+
+
+def test_bad_reward_files(tmp_path):
+    with pytest.raises(ParameterError, match="does not exist"):
+        rw.load_reward_params(tmp_path / "nope.yaml")
+    with pytest.raises(ParameterError, match="not valid YAML"):
+        rw.load_reward_params(_write(tmp_path, "/**: {ros__parameters: [1, 2"))
+    with pytest.raises(ParameterError, match="rewards"):
+        rw.load_reward_params(_write(tmp_path, "/**:\n  ros__parameters:\n    algorithm: {}\n"))
+    body = """
+    /**:
+      ros__parameters:
+        rewards:
+          leader: {lambda_s1: -1.0}
+          follower: {}
+    """
+    with pytest.raises(ParameterError, match="rewards.leader.lambda_s1"):
+        rw.load_reward_params(_write(tmp_path, body))
+    body = body.replace("{lambda_s1: -1.0}", "{lamda_s1: 1.0}")
+    with pytest.raises(ParameterError, match="lamda_s1"):
+        rw.load_reward_params(_write(tmp_path, body))
+    body = body.replace("{lamda_s1: 1.0}", "{safety_form: clever}")
+    with pytest.raises(ParameterError, match="safety_form"):
+        rw.load_reward_params(_write(tmp_path, body))

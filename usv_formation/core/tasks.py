@@ -1,0 +1,239 @@
+"""Batched tasks over the world: the leader task (G-PPO's) and the formation task (MHA-MAPPO's).
+
+Both follow the gymnasium step convention per environment: ``(obs, reward, terminated,
+truncated, info)``, with arrays over environments. Actions are physical: rudder angle in
+radians within +-20 deg and commanded speed in m/s within [0, 5]; a NaN, infinite or
+out-of-range action raises ``ValueError`` naming the action, the environment and the
+allowed range (an RL layer must squash or clip before calling, and say so).
+
+Episodes, as documented in ``docs/environments.md``:
+
+- Leader task: success when the leader comes within ``goal_radius`` of the goal;
+  terminated on success or collision; truncated at the scenario's ``duration``.
+- Formation task: the leader is driven by ``leader_controller`` (LOS by default, the
+  trained G-PPO later). Success when the leader has reached its goal and every follower is
+  within ``max_error`` (d_e^2, Table 1) of its expected position; failure on any collision
+  (leader or follower); truncated at ``duration``.
+
+With ``auto_reset`` the environments that finished are reset in the same call; their last
+observation is in ``info["final_observation"]`` and ``info["done_mask"]`` marks them.
+
+Observation layouts (all normalised, float32):
+
+Leader (31): lidar ranges / 60 (24), goal distance / goal_scale, sin and cos of the goal's
+bearing in the body frame, u / 5, v / 5, r (rad/s), rudder / 25 deg. The paper uses the
+absolute coordinates [x, y, x_d, y_d]; relative body-frame goal features generalise
+across arenas, which is why they replace them here.
+
+Follower (36): lidar / 60 (24); expected position in the body frame / spacing (2);
+own error e_fi / spacing; u / 5, v / 5, r, rudder / 25 deg (4); leader velocity in
+the body frame / 5 (2); ORCA's v_new in the body frame / 5 (2); 1 if the nearest lidar
+return is inside the emergency distance S_2, else 0.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from .controllers import LOSLeader, wrap_angle
+from .lidar import MAX_RANGE
+from .params import check_finite_array
+from .rewards import FollowerRewardParams, LeaderRewardParams, follower_reward, leader_reward, load_reward_params
+from .scenario import Scenario, load_scenario
+from .world import World
+
+LEADER_OBS = 31
+FOLLOWER_OBS = 36
+
+
+def check_actions(name: str, actions: np.ndarray, shape: tuple, rudder_limit: float, speed_limit: float) -> np.ndarray:
+    a = np.asarray(actions, dtype=float)
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape} ([rudder rad, speed m/s] per agent), got {a.shape}")
+    check_finite_array(name, a)
+    tol = 1e-9
+    bad_r = np.abs(a[..., 0]) > rudder_limit + tol
+    bad_s = (a[..., 1] < -tol) | (a[..., 1] > speed_limit + tol)
+    if bad_r.any():
+        i = tuple(int(k) for k in np.argwhere(bad_r)[0])
+        raise ValueError(f"{name} rudder at {i} = {a[i + (0,)]!r} rad is outside the allowed range "
+                         f"[-{rudder_limit:.6f}, {rudder_limit:.6f}] rad (+-{math.degrees(rudder_limit):.0f} deg)")
+    if bad_s.any():
+        i = tuple(int(k) for k in np.argwhere(bad_s)[0])
+        raise ValueError(f"{name} speed at {i} = {a[i + (1,)]!r} m/s is outside the allowed range [0, {speed_limit}] m/s")
+    return a
+
+
+def _body(vec: np.ndarray, psi: np.ndarray) -> np.ndarray:
+    c, s = np.cos(psi), np.sin(psi)
+    return np.stack([c * vec[..., 0] + s * vec[..., 1], -s * vec[..., 0] + c * vec[..., 1]], axis=-1)
+
+
+class _Task:
+    world: World
+
+    def _scenario(self, scenario, overrides) -> Scenario:
+        return scenario if isinstance(scenario, Scenario) else load_scenario(scenario, overrides)
+
+    @property
+    def n_envs(self) -> int:
+        return self.world.n_envs
+
+    @property
+    def rudder_limit(self) -> float:
+        return self.world.vp.rudder_cmd_limit
+
+    @property
+    def speed_limit(self) -> float:
+        return self.world.max_speed
+
+    def _own_state(self, sl) -> np.ndarray:
+        w = self.world
+        nu = w.vessels.nu[:, sl]
+        return np.stack([nu[..., 0] / 5.0, nu[..., 1] / 5.0, nu[..., 2],
+                         w.vessels.rudder[:, sl] / w.vp.rudder_max], axis=-1)
+
+
+class LeaderTask(_Task):
+    """The virtual leader alone among obstacles, heading for its goal."""
+
+    def __init__(self, scenario: str | Scenario = "random_arena", n_envs: int = 1, *, seed: int = 0,
+                 overrides=None, reward_params: LeaderRewardParams | None = None, auto_reset: bool = True,
+                 goal_scale: float = 250.0, disturbance: str | None = None):
+        sc = self._scenario(scenario, overrides)
+        self.world = World(sc, n_envs, with_followers=False, seed=seed, disturbance=disturbance)
+        self.rp = reward_params or load_reward_params()[0]
+        self.auto_reset = auto_reset
+        self.goal_scale = goal_scale
+        self.returns = np.zeros(n_envs)
+        self.lengths = np.zeros(n_envs, dtype=np.int64)
+
+    def observe(self) -> np.ndarray:
+        w = self.world
+        eta = w.vessels.eta[:, 0]
+        d = w.goal - eta[:, :2]
+        bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - eta[:, 2])
+        feats = [w.obs["leader_scan"] / MAX_RANGE,
+                 (w.obs["leader_goal_distance"] / self.goal_scale)[:, None],
+                 np.sin(bearing)[:, None], np.cos(bearing)[:, None], self._own_state(0)]
+        return np.concatenate(feats, axis=-1).astype(np.float32)
+
+    def reset(self, seeds=None, env_mask=None) -> np.ndarray:
+        self.world.reset(env_mask=env_mask, seeds=seeds)
+        m = slice(None) if env_mask is None else env_mask
+        self.returns[m] = 0.0
+        self.lengths[m] = 0
+        return self.observe()
+
+    def step(self, actions):
+        w = self.world
+        a = check_actions("leader action", actions, (w.n_envs, 2), self.rudder_limit, self.speed_limit)
+        d_prev = w.obs["leader_goal_distance"].copy()
+        w.step(a[:, None, 0], a[:, None, 1])
+        eta = w.vessels.eta[:, 0]
+        d_now = w.obs["leader_goal_distance"]
+        gd = w.goal - eta[:, :2]
+        heading_err = wrap_angle(np.arctan2(gd[:, 1], gd[:, 0]) - eta[:, 2])
+        reached = d_now < w.scenario.goal_radius
+        collided = w.obs["collided"][:, 0]
+        d_m = w.obs["leader_scan"].min(axis=-1)
+        reward, parts = leader_reward(d_prev, d_now, heading_err, d_m, collided, reached & ~collided, self.rp)
+        terminated = reached | collided
+        truncated = (w.t >= w.scenario.duration - 1e-9) & ~terminated
+        self.returns += reward
+        self.lengths += 1
+        done = terminated | truncated
+        info = {"success": reached & ~collided, "collision": collided, "reward_terms": parts, "done_mask": done,
+                "episode_return": np.where(done, self.returns, np.nan), "episode_length": np.where(done, self.lengths, 0),
+                "episode_time": np.where(done, w.t, np.nan)}
+        obs = self.observe()
+        if self.auto_reset and done.any():
+            info["final_observation"] = obs.copy()
+            obs = self.reset(env_mask=done)
+        return obs, reward.astype(np.float64), terminated, truncated, info
+
+
+class FormationTask(_Task):
+    """Followers keeping formation behind a leader driven by ``leader_controller``."""
+
+    def __init__(self, scenario: str | Scenario = "random_arena", n_envs: int = 1, *, seed: int = 0,
+                 overrides=None, reward_params: FollowerRewardParams | None = None, auto_reset: bool = True,
+                 leader_controller: Callable[[World], np.ndarray] | None = None, disturbance: str | None = None):
+        sc = self._scenario(scenario, overrides)
+        self.world = World(sc, n_envs, with_followers=True, seed=seed, disturbance=disturbance)
+        self.rp = reward_params or load_reward_params()[1]
+        self.auto_reset = auto_reset
+        self.leader = leader_controller or LOSLeader(self.world)
+        self.n_followers = self.world.n_followers
+        self.returns = np.zeros((n_envs, self.n_followers))
+        self.lengths = np.zeros(n_envs, dtype=np.int64)
+        self.leader_reached = np.zeros(n_envs, dtype=bool)
+        self._update_reached()
+
+    def _update_reached(self):
+        w = self.world
+        self.leader_reached |= w.obs["leader_goal_distance"] < w.scenario.goal_radius
+
+    def observe(self) -> np.ndarray:
+        w = self.world
+        o = w.obs
+        eta = w.vessels.eta[:, 1:]
+        psi = eta[..., 2]
+        sp = w.scenario.spacing
+        rel = _body(o["expected"] - eta[..., :2], psi) / sp
+        lead_v = _body(np.broadcast_to(o["velocity"][:, :1], eta[..., :2].shape), psi) / 5.0
+        v_new = _body(o["orca_velocity"], psi) / 5.0
+        emergency = (o["follower_scan"].min(axis=-1) < self.rp.emergency_distance).astype(float)
+        feats = [o["follower_scan"] / MAX_RANGE, rel, (o["follower_error"] / sp)[..., None],
+                 self._own_state(slice(1, None)), lead_v, v_new, emergency[..., None]]
+        return np.concatenate(feats, axis=-1).astype(np.float32)
+
+    def state(self) -> np.ndarray:
+        """Global state for a centralised critic: every follower's observation, concatenated."""
+        return self.observe().reshape(self.n_envs, -1)
+
+    def reset(self, seeds=None, env_mask=None) -> np.ndarray:
+        self.world.reset(env_mask=env_mask, seeds=seeds)
+        m = slice(None) if env_mask is None else np.asarray(env_mask, dtype=bool)
+        if hasattr(self.leader, "reset"):
+            self.leader.reset(env_mask)
+        self.returns[m] = 0.0
+        self.lengths[m] = 0
+        self.leader_reached[m] = False
+        self._update_reached()
+        return self.observe()
+
+    def step(self, actions):
+        w = self.world
+        E, F = w.n_envs, self.n_followers
+        a = check_actions("follower actions", actions, (E, F, 2), self.rudder_limit, self.speed_limit)
+        lead = check_actions("leader controller output", self.leader(w), (E, 2), self.rudder_limit, self.speed_limit)
+        rudder = np.concatenate([lead[:, None, 0], a[..., 0]], axis=1)
+        speed = np.concatenate([lead[:, None, 1], a[..., 1]], axis=1)
+        w.step(rudder, speed)
+        self._update_reached()
+        o = w.obs
+        collided = o["collided"]
+        d_m = o["follower_scan"].min(axis=-1)
+        v_new = np.hypot(o["orca_velocity"][..., 0], o["orca_velocity"][..., 1])
+        reward, parts = follower_reward(o["follower_error"], v_new, o["speed"][:, 1:], d_m, collided[:, 1:], self.rp)
+        any_collision = collided.any(axis=-1)
+        formed = (o["follower_error"] < self.rp.max_error).all(axis=-1)
+        success = self.leader_reached & formed & ~any_collision
+        terminated = success | any_collision
+        truncated = (w.t >= w.scenario.duration - 1e-9) & ~terminated
+        self.returns += reward
+        self.lengths += 1
+        done = terminated | truncated
+        info = {"success": success, "collision": any_collision, "follower_collision": collided[:, 1:],
+                "reward_terms": parts, "done_mask": done, "formation_error": o["formation_error"].copy(),
+                "episode_return": np.where(done[:, None], self.returns, np.nan),
+                "episode_length": np.where(done, self.lengths, 0), "episode_time": np.where(done, w.t, np.nan)}
+        obs = self.observe()
+        if self.auto_reset and done.any():
+            info["final_observation"] = obs.copy()
+            obs = self.reset(env_mask=done)
+        return obs, reward, terminated, truncated, info
