@@ -34,7 +34,7 @@ setup(
     maintainer_email="maintainers@usv-formation.org",
     description="USV formation navigation with hybrid deep RL (G-PPO + MHA-MAPPO), ROS 2 Jazzy.",
     license="Apache-2.0",
-    tests_require=["pytest"],
+    extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
             "usv-formation = usv_formation.cli:main",

@@ -32,7 +32,7 @@ def heading_command(world: World, psi_desired, vessel_slice) -> np.ndarray:
     """PD rudder law on the heading error, saturated at the action limit."""
     eta, nu = world.vessels.eta[:, vessel_slice], world.vessels.nu[:, vessel_slice]
     err = wrap_angle(psi_desired - eta[..., 2])
-    lim = world.vp.rudder_cmd_limit
+    lim = world.vp.action_rudder_max
     return np.clip(world.fp.heading_gain * err - world.fp.yaw_rate_gain * nu[..., 2], -lim, lim), err
 
 
@@ -45,11 +45,12 @@ class LOSLeader:
         self.slow_down_distance = slow_down_distance
         self.wp_index = np.zeros(world.n_envs, dtype=np.int64)
 
-    def waypoints(self, env: int) -> np.ndarray:
-        sc = self.world.scenario
-        if sc.random is not None:
-            return self.world.goal[env][None]
-        return sc.leader_waypoints
+    def waypoints(self) -> np.ndarray:
+        """Waypoints per environment, (E, W, 2): the scenario's path, or just the goal of a random arena."""
+        w = self.world
+        if w.scenario.random is not None:
+            return w.goal[:, None, :]
+        return np.broadcast_to(w.scenario.leader_waypoints, (w.n_envs,) + w.scenario.leader_waypoints.shape)
 
     def reset(self, env_mask=None) -> None:
         mask = slice(None) if env_mask is None else np.asarray(env_mask, dtype=bool)
@@ -57,16 +58,15 @@ class LOSLeader:
 
     def __call__(self, world: World | None = None) -> np.ndarray:
         w = world or self.world
-        E = w.n_envs
         pos = w.vessels.eta[:, 0, :2]
-        target = np.empty((E, 2))
-        for e in range(E):
-            wps = self.waypoints(e)
-            i = min(self.wp_index[e], len(wps) - 1)
-            if i < len(wps) - 1 and np.hypot(*(wps[i] - pos[e])) < self.acceptance_radius:
-                i += 1
-            self.wp_index[e] = i
-            target[e] = wps[i]
+        wps = self.waypoints()
+        rows = np.arange(w.n_envs)
+        last = wps.shape[1] - 1
+        i = np.minimum(self.wp_index, last)
+        close = np.hypot(*(wps[rows, i] - pos).T) < self.acceptance_radius
+        i = np.where((i < last) & close, i + 1, i)
+        self.wp_index = i
+        target = wps[rows, i]
         d = target - pos
         psi_d = np.arctan2(d[:, 1], d[:, 0])
         rudder, err = heading_command(w, psi_d, 0)

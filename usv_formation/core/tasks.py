@@ -84,7 +84,7 @@ class _Task:
 
     @property
     def rudder_limit(self) -> float:
-        return self.world.vp.rudder_cmd_limit
+        return self.world.vp.action_rudder_max
 
     @property
     def speed_limit(self) -> float:
@@ -211,6 +211,7 @@ class FormationTask(_Task):
         E, F = w.n_envs, self.n_followers
         a = check_actions("follower actions", actions, (E, F, 2), self.rudder_limit, self.speed_limit)
         lead = check_actions("leader controller output", self.leader(w), (E, 2), self.rudder_limit, self.speed_limit)
+        self.last_leader_command = lead
         rudder = np.concatenate([lead[:, None, 0], a[..., 0]], axis=1)
         speed = np.concatenate([lead[:, None, 1], a[..., 1]], axis=1)
         w.step(rudder, speed)

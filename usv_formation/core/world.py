@@ -38,10 +38,10 @@ class FormationParams:
     """World-wide settings from ``params/formation.yaml``."""
 
     vessel_radius: float = 2.425
-    time_horizon: float = 8.0
+    time_horizon: float = 5.0
     time_horizon_obst: float = 4.0
     neighbor_dist: float = 60.0
-    radius_margin: float = 1.0
+    radius_margin: float = 3.0
     ship_disc_spacing: float = 1.0
     pref_gain: float = 0.25
     min_course_speed: float = 0.2
@@ -99,9 +99,10 @@ class World:
         self.fp = formation_params or FormationParams.from_file()
         self.dt = scenario.control_period
         self.vessels = VesselBatch(self.vp, E, V)
-        self.max_speed = float(self.vp.max_speed_cmd)
+        self.max_speed = float(self.vp.action_speed_max)
         dist_name = disturbance or scenario.disturbance
-        self.disturbance = WindWaveDisturbance(DisturbanceParams.from_file(name=dist_name), E, V, seed=seed)
+        self.disturbance = WindWaveDisturbance(DisturbanceParams.from_file(set_name=dist_name), E, V, seed=seed,
+                                               vessel=self.vp)
 
         # static geometry, shared by every environment
         segs = [polygon_to_segments(p, closed=True) for p in scenario.polygons]
@@ -185,9 +186,8 @@ class World:
     # ------------------------------------------------------------------ dynamics
     def step(self, rudder_cmd: np.ndarray, speed_cmd: np.ndarray) -> None:
         """Advance every environment by one control period under the commands (E, V)."""
-        tau_w = None
-        if self.disturbance.enabled:
-            tau_w = lambda tt, eta, nu: self.disturbance.forces(self.t + tt, eta, nu)  # noqa: E731
+        # one sea per environment on the vessels' common clock (a stationary sea has no epoch)
+        tau_w = None if self.disturbance.params.is_calm else self.disturbance
         self.vessels.step(rudder_cmd, speed_cmd, self.dt, tau_w=tau_w, active=self.active)
         self.circles[..., :2] += self.circle_vel * self.dt
         self.t += self.dt

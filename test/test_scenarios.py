@@ -1,0 +1,124 @@
+"""Scenario files: loading, validation errors, target-ship tracks and random episodes."""
+
+import math
+import textwrap
+
+import numpy as np
+import pytest
+
+from usv_formation.core.params import ParameterError
+from usv_formation.core.scenario import available_scenarios, load_scenario, sample_random_episode
+
+SHIPPED = ["hexagon", "random_arena", "six_dynamic", "triangle_static"]
+
+
+def test_shipped_scenarios_load():
+    assert set(SHIPPED) <= set(available_scenarios())
+    for name in SHIPPED:
+        sc = load_scenario(name)
+        assert sc.name == name
+        assert sc.duration > 0 and sc.n_followers == len(sc.offsets_d)
+    hexagon = load_scenario("hexagon")
+    assert hexagon.n_followers == 6 and hexagon.followers_start.shape == (6, 3)
+    # yaw is given in degrees in the file and held in radians
+    assert hexagon.leader_start[2] == pytest.approx(math.pi / 2)
+    assert len(load_scenario("six_dynamic").target_ships) == 5
+
+
+def test_unknown_scenario_lists_the_available_ones():
+    with pytest.raises(ParameterError, match=r"unknown scenario 'atlantis'.*triangle_static"):
+        load_scenario("atlantis")
+
+
+def test_overrides_reach_the_random_arena():
+    sc = load_scenario("random_arena", {"n_dynamic_obstacles": 3})
+    assert sc.random.n_dynamic_obstacles == 3
+    with pytest.raises(ParameterError, match="n_dynamic_obstacles"):
+        load_scenario("random_arena", {"n_dynamic_obstacles": 11})
+    with pytest.raises(ParameterError, match="n_dynamic_obstacles"):
+        load_scenario("random_arena", {"n_dynamic_obstacles": "ten"})
+
+
+BASE = """
+/**:
+  ros__parameters:
+    scenario:
+      name: t
+      kind: scripted
+      duration: 60.0
+      leader: {start: [0.0, 0.0, 0.0], goal: [100.0, 0.0]}
+      formation: {layout: ring, n_followers: 2, spacing: 10.0}
+"""
+
+
+def _file(tmp_path, text):
+    p = tmp_path / "s.yaml"
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+@pytest.mark.parametrize("old, new, word", [
+    ("goal: [100.0, 0.0]", "goal: [100.0]", "scenario.leader.goal"),
+    ("goal: [100.0, 0.0]", "gaol: [100.0, 0.0]", "scenario.leader.goal"),
+    ("duration: 60.0", "duration: -5.0", "scenario.duration"),
+    ("duration: 60.0", "duration: .nan", "scenario.duration"),
+    ("kind: scripted", "kind: dreamt", "scenario.kind"),
+    ("layout: ring", "layout: blob", "scenario.formation.layout"),
+    ("n_followers: 2", "n_followers: 2.5", "scenario.formation.n_followers"),
+])
+def test_malformed_scenarios_name_the_parameter(tmp_path, old, new, word):
+    with pytest.raises(ParameterError, match=word.replace(".", r"\.")):
+        load_scenario(_file(tmp_path, BASE.replace(old, new)))
+
+
+def test_bad_geometry_is_refused(tmp_path):
+    cw = BASE + "      obstacles:\n        polygons: {box: [0.0, 0.0, 0.0, 10.0, 10.0, 10.0, 10.0, 0.0]}\n"
+    with pytest.raises(ParameterError, match="counter-clockwise"):
+        load_scenario(_file(tmp_path, cw))
+    odd = BASE + "      obstacles:\n        circles: [1.0, 2.0]\n"
+    with pytest.raises(ParameterError, match="multiple of 3"):
+        load_scenario(_file(tmp_path, odd))
+    neg = BASE + "      obstacles:\n        circles: [1.0, 2.0, -3.0]\n"
+    with pytest.raises(ParameterError, match="radius"):
+        load_scenario(_file(tmp_path, neg))
+    with pytest.raises(ParameterError, match="not valid YAML"):
+        load_scenario(_file(tmp_path, "/**: {ros__parameters: {scenario: [}"))
+    with pytest.raises(ParameterError, match="does not exist"):
+        load_scenario(tmp_path / "missing.yaml")
+
+
+def test_target_ship_track_hand_worked(tmp_path):
+    text = BASE + textwrap.indent(textwrap.dedent("""
+    target_ships:
+      ts: {length: 20.0, beam: 5.0, speed: 2.0, start_time: 10.0, waypoints: [0.0, 0.0, 100.0, 0.0, 100.0, 50.0]}
+    """), "      ")
+    ship = load_scenario(_file(tmp_path, text)).target_ships[0]
+    np.testing.assert_allclose(ship.times, [10.0, 60.0, 85.0])
+    xy, heading, vel = ship.state(np.array([0.0, 35.0, 70.0, 200.0]))
+    np.testing.assert_allclose(xy, [[0, 0], [50, 0], [100, 20], [100, 50]])
+    np.testing.assert_allclose(heading[1:3], [0.0, math.pi / 2])
+    np.testing.assert_allclose(vel, [[0, 0], [2, 0], [0, 2], [0, 0]], atol=1e-12)
+
+
+def test_random_episode_is_seeded_and_obstacles_cross_the_path():
+    arena = load_scenario("random_arena").random
+    a = sample_random_episode(arena, np.random.default_rng(7))
+    b = sample_random_episode(arena, np.random.default_rng(7))
+    c = sample_random_episode(arena, np.random.default_rng(8))
+    np.testing.assert_array_equal(a["moving_circles"], b["moving_circles"])
+    assert not np.allclose(a["moving_circles"], c["moving_circles"])
+    assert np.hypot(*a["goal"]) == pytest.approx(arena.start_goal_distance)
+    u = a["goal"] / np.linalg.norm(a["goal"])
+    n = np.array([-u[1], u[0]])
+    mc = a["moving_circles"]
+    assert mc.shape == (arena.n_dynamic_obstacles, 5)
+    speeds = np.hypot(mc[:, 3], mc[:, 4])
+    assert np.all((speeds >= arena.obstacle_speed[0]) & (speeds <= arena.obstacle_speed[1]))
+    # every obstacle passes within the lateral spread of the start-goal line at some time
+    ts = np.linspace(0, 200, 2001)
+    for x, y, r, vx, vy in mc:
+        p = np.stack([x + vx * ts, y + vy * ts], -1)
+        along, lateral = p @ u, p @ n
+        inside = (along > 0) & (along < arena.start_goal_distance) & (np.abs(lateral) <= arena.lateral_spread + 1e-9)
+        assert inside.any()
+        assert np.hypot(x, y) > arena.spawn_clear_radius  # not on top of the start

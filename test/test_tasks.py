@@ -1,0 +1,115 @@
+"""Batched tasks, the gymnasium and PettingZoo interfaces, classical controllers, bad input."""
+
+import math
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import parallel_api_test
+
+from usv_formation.core.controllers import FORCAFollowers, LOSLeader
+from usv_formation.core.gym_env import LeaderEnv
+from usv_formation.core.pettingzoo_env import FormationParallelEnv
+from usv_formation.core.rollout import run_episode, summarize
+from usv_formation.core.tasks import FOLLOWER_OBS, LEADER_OBS, FormationTask, LeaderTask
+
+
+def test_gymnasium_check_env():
+    env = LeaderEnv("random_arena", overrides={"n_dynamic_obstacles": 3})
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=3)
+    assert obs.shape == (LEADER_OBS,) and np.all(np.isfinite(obs))
+
+
+def test_pettingzoo_parallel_api_test():
+    env = FormationParallelEnv("random_arena", overrides={"n_dynamic_obstacles": 2})
+    parallel_api_test(env, num_cycles=60)
+    obs, _ = env.reset(seed=1)
+    assert set(obs) == {f"follower_{i}" for i in range(1, 7)}
+    assert env.state().shape == (6 * FOLLOWER_OBS,)
+
+
+def test_leader_task_batched_and_deterministic():
+    a = LeaderTask("random_arena", 4, seed=5)
+    b = LeaderTask("random_arena", 4, seed=5)
+    act = np.tile([[0.1, 3.0]], (4, 1))
+    for _ in range(20):
+        oa, ra, *_ = a.step(act)
+        ob, rb, *_ = b.step(act)
+    np.testing.assert_array_equal(oa, ob)
+    np.testing.assert_array_equal(ra, rb)
+    assert oa.shape == (4, LEADER_OBS) and np.all(np.isfinite(oa))
+    # different environments hold different random episodes
+    assert not np.allclose(a.world.goal[0], a.world.goal[1])
+
+
+def test_leader_reaching_goal_is_success():
+    task = LeaderTask("triangle_static", 1, auto_reset=False)
+    ctrl = LOSLeader(task.world)
+    for _ in range(400):
+        _, r, term, trunc, info = task.step(ctrl(task.world))
+        if term[0] or trunc[0]:
+            break
+    assert term[0] and info["success"][0] and not info["collision"][0]
+    assert task.world.obs["leader_goal_distance"][0] < task.world.scenario.goal_radius
+
+
+def test_collision_terminates_with_penalty():
+    # drive the leader straight into the triangle scenario's obstacle at (100, 14), r = 6
+    task = LeaderTask("triangle_static", 1, auto_reset=False)
+    task.world.vessels.eta[0, 0] = [80.0, 14.0, 0.0]
+    task.world.sense()
+    for _ in range(100):
+        _, r, term, trunc, info = task.step(np.array([[0.0, 5.0]]))
+        if term[0]:
+            break
+    assert info["collision"][0] and not info["success"][0]
+    assert r[0] == -1000.0
+
+
+def test_classical_controllers_triangle_scenario_forms_up_without_collision():
+    traj = run_episode("triangle_static", seed=0)
+    s = summarize(traj)
+    assert s["outcome"] == "success", s
+    assert min(s["min_clearance_followers_m"]) > 2.425
+    assert max(s["final_follower_error_m"]) < 2.0
+
+
+def test_auto_reset_reports_final_observation():
+    task = FormationTask("random_arena", 3, seed=2, overrides={"n_dynamic_obstacles": 1})
+    task.world.vessels.eta[1, 1, :2] = task.world.vessels.eta[1, 2, :2] + 1.0  # two followers overlap
+    task.world.sense()
+    ctrl = FORCAFollowers(task.world)
+    _, rew, term, _, info = task.step(ctrl())
+    assert term[1] and info["collision"][1] and info["done_mask"][1]
+    assert "final_observation" in info
+    assert task.lengths[1] == 0 and task.world.t[1] == 0.0  # restarted
+    assert task.world.t[0] == task.world.dt
+
+
+@pytest.mark.parametrize("bad, word", [
+    (np.array([[math.nan, 1.0]]), "finite"),
+    (np.array([[0.0, math.inf]]), "finite"),
+    (np.array([[0.5, 1.0]]), "rudder"),
+    (np.array([[0.0, 5.5]]), "speed"),
+    (np.array([[0.0, -0.1]]), "speed"),
+    (np.zeros((2, 2)), "shape"),
+])
+def test_bad_leader_actions_raise(bad, word):
+    task = LeaderTask("triangle_static", 1)
+    with pytest.raises(ValueError, match=word):
+        task.step(bad)
+    assert np.all(np.isfinite(task.world.vessels.eta))
+
+
+def test_bad_follower_actions_raise():
+    task = FormationTask("triangle_static", 1)
+    bad = np.zeros((1, 3, 2))
+    bad[0, 2, 0] = math.nan
+    with pytest.raises(ValueError, match=r"follower actions.*\(0, 2, 0\)"):
+        task.step(bad)
+    with pytest.raises(ValueError, match="action space"):
+        FormationParallelEnv("triangle_static").step  # noqa: B018 - attribute exists
+        env = FormationParallelEnv("triangle_static")
+        env.reset(seed=0)
+        env.step({a: np.array([2.0, 0.0]) for a in env.agents})
