@@ -72,7 +72,7 @@ def measure_engine(n_envs: int, steps: int, seed: int = 0) -> dict:
     lid = time_it(lambda: scan(eta[:, 1:], w.circles, w.segments, w.boxes, w.follower_self_box), max(5, steps // 4))
     sense = time_it(w.sense, max(5, steps // 4))
     exp = w.obs["expected"]
-    orca = time_it(lambda: w._orca(exp, w.obs["velocity"]), max(5, steps // 4))
+    orca = time_it(lambda: w._orca(slice(None), exp, w.obs["velocity"]), max(5, steps // 4))
     return {
         "n_envs": E, "n_vessels": V, "n_dynamic_obstacles": 10, "steps_timed": steps,
         "vessel_steps_per_s": E * V / per_step,

@@ -108,8 +108,9 @@ def test_bad_follower_actions_raise():
     bad[0, 2, 0] = math.nan
     with pytest.raises(ValueError, match=r"follower actions.*\(0, 2, 0\)"):
         task.step(bad)
+    env = FormationParallelEnv("triangle_static")
+    env.reset(seed=0)
     with pytest.raises(ValueError, match="action space"):
-        FormationParallelEnv("triangle_static").step  # noqa: B018 - attribute exists
-        env = FormationParallelEnv("triangle_static")
-        env.reset(seed=0)
         env.step({a: np.array([2.0, 0.0]) for a in env.agents})
+    with pytest.raises(ValueError, match="missing"):
+        env.step({"follower_1": np.zeros(2)})

@@ -288,21 +288,25 @@ def sample_random_episode(arena: RandomArena, rng: np.random.Generator) -> dict[
     start = np.array([0.0, 0.0, direction + rng.uniform(-math.pi / 6, math.pi / 6)])
     D = arena.start_goal_distance
     u = np.array([math.cos(direction), math.sin(direction)])
-    n = np.array([-u[1], u[0]])
+    n_vec = np.array([-u[1], u[0]])
     goal = D * u
-    obstacles = np.zeros((arena.n_dynamic_obstacles, 5))
-    for k in range(arena.n_dynamic_obstacles):
-        for _attempt in range(50):
-            s = rng.uniform(0.2, 0.85) * D
-            cross = s * u + rng.uniform(-arena.lateral_spread, arena.lateral_spread) * n
-            heading = rng.uniform(-math.pi, math.pi)
-            speed = rng.uniform(*arena.obstacle_speed)
-            radius = rng.uniform(*arena.obstacle_radius)
-            t_cross = s / arena.nominal_speed * rng.uniform(0.8, 1.2)
-            vel = speed * np.array([math.cos(heading), math.sin(heading)])
-            p0 = cross - vel * t_cross
-            clear = arena.spawn_clear_radius + radius
-            if np.hypot(*p0) > clear and np.hypot(*(p0 - goal)) > clear:
-                break
-        obstacles[k] = [p0[0], p0[1], radius, vel[0], vel[1]]
+    n = arena.n_dynamic_obstacles
+    obstacles = np.zeros((n, 5))
+    todo = np.arange(n)
+    for _attempt in range(50):  # redraw only the obstacles that would start on the start or goal
+        m = len(todo)
+        s = rng.uniform(0.2, 0.85, m) * D
+        cross = s[:, None] * u + rng.uniform(-arena.lateral_spread, arena.lateral_spread, m)[:, None] * n_vec
+        heading = rng.uniform(-math.pi, math.pi, m)
+        speed = rng.uniform(*arena.obstacle_speed, m)
+        radius = rng.uniform(*arena.obstacle_radius, m)
+        t_cross = s / arena.nominal_speed * rng.uniform(0.8, 1.2, m)
+        vel = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+        p0 = cross - vel * t_cross[:, None]
+        obstacles[todo] = np.column_stack([p0, radius, vel])
+        clear = arena.spawn_clear_radius + radius
+        bad = (np.hypot(*p0.T) <= clear) | (np.hypot(*(p0 - goal).T) <= clear)
+        todo = todo[bad]
+        if not len(todo):
+            break
     return {"start": start, "goal": goal, "moving_circles": obstacles}

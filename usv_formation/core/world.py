@@ -181,7 +181,7 @@ class World:
         self.active[idx] = True
         self.vessels.reset(eta, env_mask=mask)
         self._move_ships()
-        self.sense()
+        self.sense(None if idx.size == E or not self.obs else idx)
 
     # ------------------------------------------------------------------ dynamics
     def step(self, rudder_cmd: np.ndarray, speed_cmd: np.ndarray) -> None:
@@ -204,63 +204,81 @@ class World:
             self.ship_vel[:, k] = vel
 
     # ------------------------------------------------------------------ sensing
-    def sense(self) -> dict[str, np.ndarray]:
-        """Lidar, clearance, collisions, formation and ORCA for the current state."""
-        E, F, T = self.n_envs, self.n_followers, self.n_ships
-        eta, nu = self.vessels.eta, self.vessels.nu
-        T_ = self.boxes[:, :T] if T else np.zeros((E, 1, 5))
-        obs = self.obs
-        obs["leader_scan"] = scan(eta[:, :1], self.circles, self.segments, T_, np.array([-1]))[:, 0]
-        lead_clear = clearance(eta[:, :1, :2], self.circles, self.segments, T_, np.array([-1]))[:, 0]
+    def sense(self, env_idx: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Lidar, clearance, collisions, formation and ORCA for the current state.
+
+        With ``env_idx`` only those environments are recomputed (after a partial reset), so
+        that restarting a few environments does not cost a full sensing pass.
+        """
+        T = self.n_ships
+        if self.n_followers:  # the follower hull boxes follow the vessels
+            self.boxes[:, T:, 0:3] = self.vessels.eta[:, 1:]
+        if env_idx is None:
+            self.obs.update(self._sense(slice(None)))
+        else:
+            idx = np.asarray(env_idx)
+            for k, v in self._sense(idx).items():
+                self.obs[k][idx] = v
+        return self.obs
+
+    def _sense(self, sel) -> dict[str, np.ndarray]:
+        F, T = self.n_followers, self.n_ships
+        eta, nu = self.vessels.eta[sel], self.vessels.nu[sel]
+        circles, segments, boxes = self.circles[sel], self.segments, self.boxes[sel]
+        E = eta.shape[0]
+        ships = boxes[:, :T] if T else np.zeros((E, 1, 5))
+        obs: dict[str, np.ndarray] = {}
+        obs["leader_scan"] = scan(eta[:, :1], circles, segments, ships, np.array([-1]))[:, 0]
+        lead_clear = clearance(eta[:, :1, :2], circles, segments, ships, np.array([-1]))[:, 0]
         psi = eta[..., 2]
         c, s = np.cos(psi), np.sin(psi)
         vel_world = np.stack([c * nu[..., 0] - s * nu[..., 1], s * nu[..., 0] + c * nu[..., 1]], axis=-1)
         obs["velocity"] = vel_world
         obs["speed"] = np.hypot(nu[..., 0], nu[..., 1])
         obs["leader_clearance"] = lead_clear
-        obs["leader_goal_distance"] = np.hypot(*(self.goal - eta[:, 0, :2]).T)
+        obs["leader_goal_distance"] = np.hypot(*(self.goal[sel] - eta[:, 0, :2]).T)
         chi = fm.path_direction(eta[:, 0], nu[:, 0], self.fp.min_course_speed)
         obs["chi"] = chi
         collided = np.zeros((E, self.n_vessels), dtype=bool)
         collided[:, 0] = lead_clear < self.fp.vessel_radius
         if F:
-            # the follower hull boxes follow the vessels
-            self.boxes[:, T:, 0:3] = eta[:, 1:]
-            obs["follower_scan"] = scan(eta[:, 1:], self.circles, self.segments, self.boxes, self.follower_self_box)
-            fclear = clearance(eta[:, 1:, :2], self.circles, self.segments, self.boxes, self.follower_self_box)
+            obs["follower_scan"] = scan(eta[:, 1:], circles, segments, boxes, self.follower_self_box)
+            fclear = clearance(eta[:, 1:, :2], circles, segments, boxes, self.follower_self_box)
             obs["follower_clearance"] = fclear
             collided[:, 1:] = fclear < self.fp.vessel_radius
             exp = fm.expected_positions(eta[:, 0, :2], chi, self.scenario.offsets_d, self.scenario.offsets_theta)
             obs["expected"] = exp
             obs["follower_error"] = fm.follower_errors(exp, eta[:, 1:, :2])
             obs["formation_error"] = fm.formation_error(obs["follower_error"])
-            pref, v_new, feasible = self._orca(exp, vel_world)
+            pref, v_new, feasible = self._orca(sel, exp, vel_world)
             obs["pref_velocity"], obs["orca_velocity"], obs["orca_feasible"] = pref, v_new, feasible
         obs["collided"] = collided
         return obs
 
-    def _orca(self, expected: np.ndarray, vel_world: np.ndarray):
+    def _orca(self, sel, expected: np.ndarray, vel_world: np.ndarray):
         """Eqs. 19-20 for every follower: v_new = argmin over ORCA_F^tau of |v - v_pref|."""
-        E, F, T, C = self.n_envs, self.n_followers, self.n_ships, self.n_circles
+        F, T, C = self.n_followers, self.n_ships, self.n_circles
         fp = self.fp
-        eta = self.vessels.eta
+        eta = self.vessels.eta[sel]
+        circles, circle_vel, boxes, ship_vel = self.circles[sel], self.circle_vel[sel], self.boxes[sel], self.ship_vel[sel]
+        E = eta.shape[0]
         pos = eta[:, 1:, :2]
         pref = vel_world[:, :1] + fp.pref_gain * (expected - pos)
         sp = np.hypot(pref[..., 0], pref[..., 1])
         pref = pref * np.minimum(1.0, self.max_speed / np.maximum(sp, 1e-12))[..., None]
         r_self = fp.vessel_radius + fp.radius_margin
         # neighbour discs: followers (reciprocal), circles and ship discs (non-reactive)
-        disc_pos = [pos, self.circles[..., :2]]
-        disc_vel = [vel_world[:, 1:], self.circle_vel]
-        disc_rad = [np.full((E, F), r_self), self.circles[..., 2]]
+        disc_pos = [pos, circles[..., :2]]
+        disc_vel = [vel_world[:, 1:], circle_vel]
+        disc_rad = [np.full((E, F), r_self), circles[..., 2]]
         disc_resp = [np.full((E, F), 0.5), np.ones((E, C))]
-        disc_on = [np.ones((E, F), dtype=bool), self.circles[..., 2] > 0]
+        disc_on = [np.ones((E, F), dtype=bool), circles[..., 2] > 0]
         for k, (offs, rad) in enumerate(self._ship_disc):
-            hd = self.boxes[:, k, 2]
+            hd = boxes[:, k, 2]
             ax = np.stack([np.cos(hd), np.sin(hd)], axis=-1)
-            disc_pos.append(self.boxes[:, k, None, :2] + offs[None, :, None] * ax[:, None, :])
+            disc_pos.append(boxes[:, k, None, :2] + offs[None, :, None] * ax[:, None, :])
             n = len(offs)
-            disc_vel.append(np.broadcast_to(self.ship_vel[:, k, None, :], (E, n, 2)))
+            disc_vel.append(np.broadcast_to(ship_vel[:, k, None, :], (E, n, 2)))
             disc_rad.append(np.full((E, n), rad))
             disc_resp.append(np.ones((E, n)))
             disc_on.append(np.ones((E, n), dtype=bool))
@@ -275,8 +293,7 @@ class World:
         v_new, feasible = orca_velocities(
             pos.reshape(E * F, 2), vel_world[:, 1:].reshape(E * F, 2), pref.reshape(E * F, 2),
             np.full(E * F, r_self), np.full(E * F, self.max_speed),
-            np.ascontiguousarray(nb_pos), np.ascontiguousarray(nb_vel), np.ascontiguousarray(nb_rad),
-            np.ascontiguousarray(nb_resp), on.reshape(E * F, K),
+            nb_pos, nb_vel, nb_rad, nb_resp, on.reshape(E * F, K),
             self.orca_obstacles, fp.time_horizon, fp.time_horizon_obst, self.dt,
             neighbor_dist=fp.neighbor_dist, max_neighbors=K,
         )
