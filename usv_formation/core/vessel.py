@@ -46,7 +46,7 @@ Actuators
 
 Integration
 -----------
-The rudder makes the sway/yaw dynamics stiff (yaw time constant about 0.02 s at 5 m/s), so the
+The rudder makes the sway/yaw dynamics stiff (fastest time constant 0.028 s at 5 m/s), so the
 model is advanced with a fixed physics substep (``integration.physics_dt``) of a linearly implicit
 (semi-implicit) Euler scheme: every term linear in the new velocity at frozen coefficients (hull
 and rudder damping, cross-flow drag in Picard form ``|s_n| s_{n+1}``, the rigid-body Coriolis term
