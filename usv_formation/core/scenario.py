@@ -278,35 +278,45 @@ def parse_scenario(sc: Mapping[str, Any], source: str = "") -> Scenario:
     )
 
 
-def sample_random_episode(arena: RandomArena, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Draw one random-arena episode: start pose, goal, and dynamic circles [x, y, r, vx, vy].
+def sample_random_episodes(arena: RandomArena, rng: np.random.Generator, n_episodes: int) -> dict[str, np.ndarray]:
+    """Draw ``n_episodes`` random-arena episodes at once.
 
-    The start sits at the origin heading toward the goal (within +-30 deg) so that episodes
-    differ in geometry, not in an arbitrary world offset.
+    Returns ``start`` (n, 3) poses, ``goal`` (n, 2) and ``moving_circles`` (n, N, 5) rows
+    [x, y, r, vx, vy]. The start sits at the origin heading toward the goal (within +-30 deg),
+    so that episodes differ in geometry, not in an arbitrary world offset. Obstacles that
+    would start within ``spawn_clear_radius`` (plus their radius) of the start or the goal are
+    redrawn.
     """
-    direction = rng.uniform(-math.pi, math.pi)
-    start = np.array([0.0, 0.0, direction + rng.uniform(-math.pi / 6, math.pi / 6)])
-    D = arena.start_goal_distance
-    u = np.array([math.cos(direction), math.sin(direction)])
-    n_vec = np.array([-u[1], u[0]])
+    n_ep, N, D = int(n_episodes), arena.n_dynamic_obstacles, arena.start_goal_distance
+    direction = rng.uniform(-math.pi, math.pi, n_ep)
+    start = np.zeros((n_ep, 3))
+    start[:, 2] = direction + rng.uniform(-math.pi / 6, math.pi / 6, n_ep)
+    u = np.stack([np.cos(direction), np.sin(direction)], axis=-1)  # along the start-goal line
+    n_vec = np.stack([-u[:, 1], u[:, 0]], axis=-1)
     goal = D * u
-    n = arena.n_dynamic_obstacles
-    obstacles = np.zeros((n, 5))
-    todo = np.arange(n)
-    for _attempt in range(50):  # redraw only the obstacles that would start on the start or goal
-        m = len(todo)
+    obstacles = np.zeros((n_ep, N, 5))
+    todo = np.ones((n_ep, N), dtype=bool)
+    for _attempt in range(50):
+        e, k = np.nonzero(todo)
+        m = len(e)
         s = rng.uniform(0.2, 0.85, m) * D
-        cross = s[:, None] * u + rng.uniform(-arena.lateral_spread, arena.lateral_spread, m)[:, None] * n_vec
+        cross = s[:, None] * u[e] + rng.uniform(-arena.lateral_spread, arena.lateral_spread, m)[:, None] * n_vec[e]
         heading = rng.uniform(-math.pi, math.pi, m)
         speed = rng.uniform(*arena.obstacle_speed, m)
         radius = rng.uniform(*arena.obstacle_radius, m)
         t_cross = s / arena.nominal_speed * rng.uniform(0.8, 1.2, m)
         vel = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
         p0 = cross - vel * t_cross[:, None]
-        obstacles[todo] = np.column_stack([p0, radius, vel])
+        obstacles[e, k] = np.column_stack([p0, radius, vel])
         clear = arena.spawn_clear_radius + radius
-        bad = (np.hypot(*p0.T) <= clear) | (np.hypot(*(p0 - goal).T) <= clear)
-        todo = todo[bad]
-        if not len(todo):
+        bad = (np.hypot(*p0.T) <= clear) | (np.hypot(*(p0 - goal[e]).T) <= clear)
+        todo[:] = False
+        todo[e[bad], k[bad]] = True
+        if not bad.any():
             break
     return {"start": start, "goal": goal, "moving_circles": obstacles}
+
+
+def sample_random_episode(arena: RandomArena, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """One random-arena episode (see :func:`sample_random_episodes`)."""
+    return {k: v[0] for k, v in sample_random_episodes(arena, rng, 1).items()}

@@ -29,7 +29,7 @@ from .geometry import clearance, polygon_to_segments
 from .lidar import MAX_RANGE, N_BEAMS, scan
 from .orca import build_obstacles, orca_velocities
 from .params import get_float, get_section, load_ros_params, params_dir
-from .scenario import Scenario, sample_random_episode
+from .scenario import Scenario, sample_random_episodes
 from .vessel import VesselBatch, VesselParams
 
 
@@ -98,7 +98,7 @@ class World:
         self.vp = vessel_params or VesselParams.from_file()
         self.fp = formation_params or FormationParams.from_file()
         self.dt = scenario.control_period
-        self.vessels = VesselBatch(self.vp, E, V)
+        self.vessels = VesselBatch(self.vp, E, V, parallel=E * V >= 256)  # threads pay off only for big batches
         self.max_speed = float(self.vp.action_speed_max)
         dist_name = disturbance or scenario.disturbance
         self.disturbance = WindWaveDisturbance(DisturbanceParams.from_file(set_name=dist_name), E, V, seed=seed,
@@ -132,14 +132,16 @@ class World:
         self.obs: dict[str, np.ndarray] = {}
         self._seed = seed
         self.episode = np.zeros(E, dtype=np.int64)
+        self._resets = 0
         self.reset()
 
     # ------------------------------------------------------------------ reset
     def reset(self, env_mask: np.ndarray | None = None, seeds: np.ndarray | None = None) -> None:
         """Start a new episode in the environments of ``env_mask`` (all by default).
 
-        The episode's randomness comes from ``seeds[e]`` if given, else from the world seed,
-        the environment index and the episode counter, so runs are reproducible.
+        The episode's randomness comes from ``seeds[e]`` (indexed by environment) if given,
+        else from one generator seeded by the world seed and a reset counter, so a run is
+        reproducible from its seed and its sequence of calls.
         """
         E, F, sc = self.n_envs, self.n_followers, self.scenario
         mask = np.ones(E, dtype=bool) if env_mask is None else np.asarray(env_mask, dtype=bool)
@@ -147,36 +149,47 @@ class World:
         if idx.size == 0:
             return
         eta = self.vessels.eta.copy()
-        n_static = len(sc.circles)
-        n_moving = len(sc.moving_circles)
-        for e in idx:
-            seed = [int(seeds[e])] if seeds is not None else [self._seed, int(e), int(self.episode[e])]
-            rng = np.random.default_rng(seed)
-            self.episode[e] += 1
-            self.circles[e] = 0.0
-            self.circle_vel[e] = 0.0
-            if n_static:
-                self.circles[e, :n_static] = sc.circles
-            if n_moving:
-                self.circles[e, n_static:n_static + n_moving] = sc.moving_circles[:, :3]
-                self.circle_vel[e, n_static:n_static + n_moving] = sc.moving_circles[:, 3:]
-            start, goal = sc.leader_start, sc.leader_goal
-            if sc.random is not None:
-                draw = sample_random_episode(sc.random, rng)
-                start, goal = draw["start"], draw["goal"]
-                k0 = n_static + n_moving
-                mc = draw["moving_circles"]
-                self.circles[e, k0:k0 + len(mc)] = mc[:, :3]
-                self.circle_vel[e, k0:k0 + len(mc)] = mc[:, 3:]
-            self.start[e], self.goal[e] = start, goal
-            eta[e, 0] = start
-            if F:
-                if sc.followers_start is not None:
-                    eta[e, 1:] = sc.followers_start
-                else:  # at the expected positions of a leader at rest, with a little scatter
-                    exp = fm.expected_positions(start[None, :2], start[None, 2], sc.offsets_d, sc.offsets_theta)[0]
-                    eta[e, 1:, :2] = exp + rng.uniform(-3.0, 3.0, size=exp.shape)
-                    eta[e, 1:, 2] = start[2] + rng.uniform(-0.3, 0.3, size=F)
+        n_static, n_moving = len(sc.circles), len(sc.moving_circles)
+        n = idx.size
+        if seeds is not None:  # one generator per environment: reproducible episode by episode
+            rngs = [np.random.default_rng([int(seeds[e])]) for e in idx]
+        else:  # one generator for the batch, from the world seed and a reset counter
+            rngs = [np.random.default_rng([self._seed, self._resets])]
+            self._resets += 1
+        self.episode[idx] += 1
+        self.circles[idx] = 0.0
+        self.circle_vel[idx] = 0.0
+        if n_static:
+            self.circles[idx, :n_static] = sc.circles
+        if n_moving:
+            self.circles[idx, n_static:n_static + n_moving] = sc.moving_circles[:, :3]
+            self.circle_vel[idx, n_static:n_static + n_moving] = sc.moving_circles[:, 3:]
+        start = np.broadcast_to(sc.leader_start, (n, 3)).copy()
+        goal = np.broadcast_to(sc.leader_goal, (n, 2)).copy()
+        if sc.random is not None:
+            if len(rngs) == 1:
+                draw = sample_random_episodes(sc.random, rngs[0], n)
+            else:
+                parts = [sample_random_episodes(sc.random, r, 1) for r in rngs]
+                draw = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+            start, goal = draw["start"], draw["goal"]
+            k0 = n_static + n_moving
+            mc = draw["moving_circles"]
+            self.circles[idx, k0:k0 + mc.shape[1]] = mc[..., :3]
+            self.circle_vel[idx, k0:k0 + mc.shape[1]] = mc[..., 3:]
+        self.start[idx], self.goal[idx] = start, goal
+        eta[idx, 0] = start
+        if F:
+            if sc.followers_start is not None:
+                eta[idx, 1:] = sc.followers_start
+            else:  # at the expected positions of a leader at rest, with a little scatter
+                if len(rngs) == 1:
+                    jitter = rngs[0].uniform(-3.0, 3.0, size=(n, F, 3))
+                else:
+                    jitter = np.stack([r.uniform(-3.0, 3.0, size=(F, 3)) for r in rngs])
+                exp = fm.expected_positions(start[:, :2], start[:, 2], sc.offsets_d, sc.offsets_theta)
+                eta[idx, 1:, :2] = exp + jitter[..., :2]
+                eta[idx, 1:, 2] = start[:, None, 2] + 0.1 * jitter[..., 2]
         self.t[idx] = 0.0
         self.active[idx] = True
         self.vessels.reset(eta, env_mask=mask)
