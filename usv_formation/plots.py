@@ -75,7 +75,7 @@ def plot_run(traj: Trajectory, path: str | Path, title: str | None = None) -> Pa
     ax3.set_ylabel("formation error (m)")
     ax3.axhline(2.0, color="r", lw=0.8, ls=":", label="d_e^2")
     ax3.set_xlabel("time (s)")
-    ax3.set_yscale("symlog", linthresh=2.0)
+    ax3.set_ylim(0.0, max(5.0, min(float(np.nanmax(a["follower_error"])) * 1.05, 60.0)))
     for x in (ax1, ax2, ax3):
         x.grid(alpha=0.3)
     ax1.legend(fontsize=7, ncol=4)
