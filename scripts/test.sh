@@ -5,8 +5,11 @@ set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/bootstrap.sh"
 cd "$ROOT"
 colcon build --base-paths "$ROOT" --build-base "$ROOT/build" --install-base "$ROOT/install"
+# test the installed package (as a ROS user would run it); colcon's scripts expect unset variables
+set +u
 # shellcheck disable=SC1091
 source "$ROOT/install/usv_formation/share/usv_formation/package.bash"
+set -u
 test_rc=0
 colcon test --base-paths "$ROOT" --build-base "$ROOT/build" --install-base "$ROOT/install" \
   --event-handlers console_direct+ --pytest-args -p no:cacheprovider -q "$@" || test_rc=$?
