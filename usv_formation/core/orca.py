@@ -571,6 +571,22 @@ def _push_line(lines, n, px, py, dx, dy):
 
 
 @njit(cache=True, error_model="numpy")
+def _cutoff_circle_line(lines, n, vx, vy, cx, cy, r, fallback_x, fallback_y):
+    """Push the half-plane tangent to a cut-off circle (centre c, radius r) at the point
+    nearest to v; ``fallback`` is the outward direction used when v sits on the centre."""
+    wx = vx - cx
+    wy = vy - cy
+    wl = math.sqrt(wx * wx + wy * wy)
+    if wl > 0.0:
+        ux = wx / wl
+        uy = wy / wl
+    else:
+        ux = fallback_x
+        uy = fallback_y
+    return _push_line(lines, n, cx + r * ux, cy + r * uy, uy, -ux)
+
+
+@njit(cache=True, error_model="numpy")
 def _solve_range(start, stop, pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_rad, nb_resp, nb_mask,
                  of, oi, t_root, time_horizon, time_horizon_obst, time_step, neighbor_dist, max_neighbors,
                  out_vel, out_feas, out_bad, lines_out, n_lines_out):
@@ -748,29 +764,11 @@ def _solve_range(start, stop, pos, vel, pref, radius, max_speed, nb_pos, nb_vel,
 
                 if (t < 0.0 and t_left < 0.0) or (same and t_left < 0.0 and t_right < 0.0):
                     # closest to the left cut-off circle
-                    wx = vx - lcx
-                    wy = vy - lcy
-                    wl = math.sqrt(wx * wx + wy * wy)
-                    if wl > 0.0:
-                        ux = wx / wl
-                        uy = wy / wl
-                    else:
-                        ux = -of[o1, 3]
-                        uy = of[o1, 2]
-                    n = _push_line(lines, n, lcx + radius_b * inv_tho * ux, lcy + radius_b * inv_tho * uy, uy, -ux)
+                    n = _cutoff_circle_line(lines, n, vx, vy, lcx, lcy, radius_b * inv_tho, -of[o1, 3], of[o1, 2])
                     continue
                 elif t > 1.0 and t_right < 0.0:
                     # closest to the right cut-off circle
-                    wx = vx - rcx
-                    wy = vy - rcy
-                    wl = math.sqrt(wx * wx + wy * wy)
-                    if wl > 0.0:
-                        ux = wx / wl
-                        uy = wy / wl
-                    else:
-                        ux = -of[o1, 3]
-                        uy = of[o1, 2]
-                    n = _push_line(lines, n, rcx + radius_b * inv_tho * ux, rcy + radius_b * inv_tho * uy, uy, -ux)
+                    n = _cutoff_circle_line(lines, n, vx, vy, rcx, rcy, radius_b * inv_tho, -of[o1, 3], of[o1, 2])
                     continue
 
                 inf = np.inf
