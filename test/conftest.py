@@ -1,0 +1,89 @@
+"""Shared fixtures. ROS tests run their nodes as separate processes on a DDS domain of
+their own, with discovery limited to this host, and always end them (also on failure)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _domain_id() -> int:
+    # 0..101 and 215..232 are the valid ROS 2 domain ids on Linux; keep clear of 0 (default)
+    return 1 + (os.getpid() % 100)
+
+
+@pytest.fixture
+def ros_env(tmp_path):
+    """Environment for processes started by a test: own ROS_DOMAIN_ID, LOCALHOST discovery."""
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(_domain_id())
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_STATIC_PEERS", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    env["ROS_LOG_DIR"] = str(tmp_path / "ros_log")
+    return env
+
+
+class Processes:
+    """Start console entry points as their own process groups; end all of them at teardown."""
+
+    def __init__(self, env, log_dir: Path):
+        self.env = env
+        self.log_dir = log_dir
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+
+    def start(self, name: str, module: str, *args: str, env_extra: dict | None = None) -> subprocess.Popen:
+        env = dict(self.env, **(env_extra or {}))
+        log = open(self.log_dir / f"{name}.log", "w")
+        proc = subprocess.Popen([sys.executable, "-m", module, *args], env=env, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True, cwd=str(REPO))
+        self.procs.append((name, proc))
+        return proc
+
+    def log(self, name: str) -> str:
+        p = self.log_dir / f"{name}.log"
+        return p.read_text() if p.exists() else ""
+
+    def stop(self, proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 10.0) -> int:
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                pass
+            try:
+                proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=5)
+        return proc.returncode
+
+    def stop_all(self) -> None:
+        for _, proc in reversed(self.procs):
+            self.stop(proc)
+
+
+@pytest.fixture
+def processes(ros_env, tmp_path):
+    procs = Processes(ros_env, tmp_path)
+    try:
+        yield procs
+    finally:
+        procs.stop_all()
+
+
+def wait_for(predicate, timeout: float, interval: float = 0.05, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
