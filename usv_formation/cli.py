@@ -1,6 +1,7 @@
 """The ``usv-formation`` command.
 
     usv-formation run --scenario triangle_static --out out/demo   simulate one episode (engine, classical controllers)
+    usv-formation ros-run --scenario triangle_static --out out/demo  the same as ROS 2 processes, recorded to a bag
     usv-formation scenarios                                       list the shipped scenarios
 """
 
@@ -35,15 +36,30 @@ def _cmd_run(args) -> int:
     summary["controllers"] = {"leader": "LOS guidance", "followers": "F-ORCA"}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot = plot_run(traj, out / f"{sc.name}.png")
-    print(f"scenario {sc.name}: {summary['outcome']} after {summary['time_s']:.1f} s (seed {args.seed})")
+    _print_summary(summary)
+    print(f"  wrote {plot} and {out / 'summary.json'}")
+    return 0 if summary["success"] or not args.require_success else 1
+
+
+def _cmd_ros_run(args) -> int:
+    from .ros.launch import run_ros_scenario
+
+    s = run_ros_scenario(args.scenario, args.out, seed=args.seed, disturbance=args.disturbance or "",
+                         timeout_s=args.timeout)
+    _print_summary(s)
+    print(f"  bag: {s['bag']} (MCAP, rosbag2 version 9; replay with `replay_node --ros-args -p bag:={s['bag']}`)")
+    print(f"  wrote {s['plot']} and {Path(args.out) / 'summary.json'} (wall time {s['wall_time_s']:.1f} s)")
+    return 0 if s["success"] or not args.require_success else 1
+
+
+def _print_summary(summary) -> None:
+    print(f"scenario {summary['scenario']}: {summary['outcome']} after {summary['time_s']:.1f} s (seed {summary['seed']})")
     print(f"  min clearance: leader {summary['min_clearance_leader_m']:.1f} m, followers "
           + ", ".join(f"{x:.1f}" for x in summary["min_clearance_followers_m"]) + " m")
     if summary["min_follower_separation_m"] is not None:
         print(f"  min follower-follower centre distance: {summary['min_follower_separation_m']:.1f} m")
     print("  final formation error per follower: " + ", ".join(f"{x:.2f}" for x in summary["final_follower_error_m"]) + " m")
     print(f"  max speed {summary['max_speed_mps']:.2f} m/s, max rudder {summary['max_rudder_deg']:.1f} deg")
-    print(f"  wrote {plot} and {out / 'summary.json'}")
-    return 0 if summary["success"] or not args.require_success else 1
 
 
 def _cmd_scenarios(args) -> int:
@@ -65,6 +81,14 @@ def main(argv=None) -> int:
     r.add_argument("--out", default="out/run")
     r.add_argument("--require-success", action="store_true", help="exit 1 unless the episode succeeds")
     r.set_defaults(func=_cmd_run)
+    rr = sub.add_parser("ros-run", help="run a scenario as ROS 2 processes (sim, leader, followers), record a bag, report")
+    rr.add_argument("--scenario", default="triangle_static", help="scenario name or YAML path")
+    rr.add_argument("--seed", type=int, default=0)
+    rr.add_argument("--disturbance", choices=["calm", "verification"], default=None)
+    rr.add_argument("--out", default="out/ros_run")
+    rr.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds")
+    rr.add_argument("--require-success", action="store_true", help="exit 1 unless the episode succeeds")
+    rr.set_defaults(func=_cmd_ros_run)
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
     s.set_defaults(func=_cmd_scenarios)
     args = ap.parse_args(argv)
