@@ -1,0 +1,197 @@
+"""G-PPO: PPO with GRU actor and critic for the virtual leader (paper Section 3.2.1).
+
+Clipped surrogate objective (eqs. 6-7), generalised advantage estimation, value loss and
+an entropy bonus, trained on the batched leader task in-process. Recurrent training uses
+chunks of ``seq_len`` consecutive steps that start from the hidden state stored during the
+rollout, with memory reset at episode starts inside a chunk.
+
+Actions are sampled from the Gaussian in the normalised space; the environment receives
+them clipped to [-1, 1] (the log-probability is that of the unclipped sample, as in
+stable-baselines3). Episodes cut by the time limit are treated as ended (no bootstrap):
+with gamma = 0.95 the missing tail is worth less than 1e-4 of a reward 200 steps later.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..core.gym_env import unit_to_command
+from ..core.rewards import load_reward_params
+from ..core.tasks import LEADER_OBS, LeaderTask
+from .networks import GRUActorCritic
+
+
+@dataclass
+class GPPOConfig:
+    scenario: str = "random_arena"
+    n_dynamic_obstacles: int = 10
+    n_envs: int = 128
+    rollout_steps: int = 64
+    seq_len: int = 16
+    epochs: int = 4
+    minibatches: int = 4
+    actor_lr: float = 3e-4  # Table 1
+    critic_lr: float = 3e-4  # Table 1
+    gamma: float = 0.95  # Table 1
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    value_coef: float = 0.5
+    entropy_coef: float = 0.0
+    max_grad_norm: float = 0.5
+    hidden: int = 128  # Table 1
+    total_steps: int = 2_000_000
+    seed: int = 0
+    reward_overrides: dict = field(default_factory=dict)
+
+    def validate(self) -> None:
+        if self.rollout_steps % self.seq_len:
+            raise ValueError(f"rollout_steps ({self.rollout_steps}) must be a multiple of seq_len ({self.seq_len})")
+        n_seq = self.n_envs * self.rollout_steps // self.seq_len
+        if n_seq % self.minibatches:
+            raise ValueError(f"minibatches ({self.minibatches}) must divide the {n_seq} sequences per rollout")
+        if not 1 <= self.n_dynamic_obstacles <= 10:
+            raise ValueError(f"n_dynamic_obstacles must be in 1..10, got {self.n_dynamic_obstacles}")
+
+
+class GPPOTrainer:
+    def __init__(self, cfg: GPPOConfig):
+        cfg.validate()
+        self.cfg = cfg
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        lp, _ = load_reward_params()
+        lp = replace(lp, **cfg.reward_overrides)
+        self.task = LeaderTask(cfg.scenario, cfg.n_envs, seed=cfg.seed, reward_params=lp,
+                               overrides={"n_dynamic_obstacles": cfg.n_dynamic_obstacles})
+        self.model = GRUActorCritic(LEADER_OBS, 2, cfg.hidden)
+        actor_params = list(self.model.actor.parameters()) + list(self.model.mu.parameters()) + [self.model.log_std]
+        critic_params = list(self.model.critic.parameters()) + list(self.model.value.parameters())
+        self.opt = torch.optim.Adam([{"params": actor_params, "lr": cfg.actor_lr},
+                                     {"params": critic_params, "lr": cfg.critic_lr}], eps=1e-5)
+        self.obs = torch.as_tensor(self.task.reset())
+        self.state = self.model.initial_state(cfg.n_envs)
+        self.start = torch.ones(cfg.n_envs)
+        self.steps = 0
+        self.episodes: list[dict] = []
+
+    # ------------------------------------------------------------------ rollout
+    @torch.no_grad()
+    def collect(self):
+        cfg, T, E = self.cfg, self.cfg.rollout_steps, self.cfg.n_envs
+        buf = {k: torch.zeros((T, E) + s) for k, s in
+               (("obs", (LEADER_OBS,)), ("act", (2,)), ("logp", ()), ("val", ()), ("rew", ()), ("done", ()),
+                ("start", ()))}
+        buf["state"] = torch.zeros(T, E, 2, cfg.hidden)
+        for t in range(T):
+            buf["state"][t] = self.state
+            buf["start"][t] = self.start
+            dist, val, self.state = self.model.step(self.obs, self.state, self.start)
+            act = dist.sample()
+            cmd = unit_to_command(act.clamp(-1.0, 1.0).numpy(), self.task.rudder_limit, self.task.speed_limit)
+            obs, rew, term, trunc, info = self.task.step(cmd)
+            done = term | trunc
+            buf["obs"][t], buf["act"][t] = self.obs, act
+            buf["logp"][t], buf["val"][t] = dist.log_prob(act).sum(-1), val
+            buf["rew"][t] = torch.as_tensor(rew, dtype=torch.float32)
+            buf["done"][t] = torch.as_tensor(done, dtype=torch.float32)
+            for e in np.flatnonzero(done):
+                self.episodes.append({"success": bool(info["success"][e]), "collision": bool(info["collision"][e]),
+                                      "return": float(info["episode_return"][e]), "time": float(info["episode_time"][e]),
+                                      "steps": self.steps + (t + 1) * E})
+            self.obs = torch.as_tensor(obs)
+            self.start = buf["done"][t].clone()
+        _, last_val, _ = self.model.step(self.obs, self.state, self.start)
+        adv = torch.zeros(T, E)
+        gae = torch.zeros(E)
+        for t in reversed(range(T)):
+            nxt = last_val if t == T - 1 else buf["val"][t + 1]
+            nonterminal = 1.0 - buf["done"][t]
+            delta = buf["rew"][t] + cfg.gamma * nxt * nonterminal - buf["val"][t]
+            gae = delta + cfg.gamma * cfg.gae_lambda * nonterminal * gae
+            adv[t] = gae
+        buf["adv"], buf["ret"] = adv, adv + buf["val"]
+        self.steps += T * E
+        return buf
+
+    # ------------------------------------------------------------------ update
+    def update(self, buf) -> dict:
+        cfg = self.cfg
+        T, E, L = cfg.rollout_steps, cfg.n_envs, cfg.seq_len
+        n_chunk = T // L
+
+        def chunks(x):  # (T, E, ...) -> (L, n_chunk * E, ...)
+            x = x.reshape((n_chunk, L, E) + x.shape[2:])
+            return x.transpose(0, 1).reshape((L, n_chunk * E) + x.shape[3:])
+
+        data = {k: chunks(v) for k, v in buf.items()}
+        init_state = data["state"][0]
+        n_seq = n_chunk * E
+        stats = []
+        for _ in range(cfg.epochs):
+            perm = torch.randperm(n_seq)
+            for mb in perm.chunk(cfg.minibatches):
+                state = init_state[mb]
+                logps, vals, ents = [], [], []
+                for t in range(L):
+                    dist, val, state = self.model.step(data["obs"][t, mb], state, data["start"][t, mb])
+                    logps.append(dist.log_prob(data["act"][t, mb]).sum(-1))
+                    vals.append(val)
+                    ents.append(dist.entropy().sum(-1))
+                logp, val, ent = torch.stack(logps), torch.stack(vals), torch.stack(ents)
+                adv = data["adv"][:, mb]
+                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                ratio = (logp - data["logp"][:, mb]).exp()  # eq. 7
+                policy_loss = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()  # eq. 6
+                value_loss = 0.5 * (val - data["ret"][:, mb]).pow(2).mean()
+                loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * ent.mean()
+                self.opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
+                self.opt.step()
+                stats.append((policy_loss.item(), value_loss.item(), ent.mean().item(),
+                              ((ratio - 1).abs() > cfg.clip).float().mean().item()))
+        pl, vl, en, cf = np.mean(stats, axis=0)
+        return {"policy_loss": pl, "value_loss": vl, "entropy": en, "clip_fraction": cf}
+
+    # ------------------------------------------------------------------ loop
+    def recent(self, n: int = 200) -> dict:
+        ep = self.episodes[-n:]
+        if not ep:
+            return {"episodes": 0, "success_rate": float("nan"), "return": float("nan")}
+        return {"episodes": len(self.episodes), "success_rate": float(np.mean([e["success"] for e in ep])),
+                "collision_rate": float(np.mean([e["collision"] for e in ep])),
+                "return": float(np.mean([e["return"] for e in ep])),
+                "time": float(np.mean([e["time"] for e in ep if e["success"]] or [math.nan]))}
+
+    def train(self, progress=True, log_dir: str | None = None) -> list[dict]:
+        from tqdm import tqdm
+
+        history = []
+        t0 = time.time()
+        bar = tqdm(total=self.cfg.total_steps, unit="step", disable=not progress, smoothing=0.1)
+        while self.steps < self.cfg.total_steps:
+            buf = self.collect()
+            stats = self.update(buf)
+            rec = self.recent()
+            row = {"steps": self.steps, "wall_s": time.time() - t0, **rec, **stats}
+            history.append(row)
+            bar.update(self.cfg.rollout_steps * self.cfg.n_envs)
+            bar.set_postfix(ep=rec["episodes"], success=f"{rec['success_rate']:.2f}", ret=f"{rec['return']:.0f}")
+        bar.close()
+        return history
+
+    def save(self, path: str | Path, extra: dict | None = None) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(self.model.state_dict(), path)
+        sidecar = {"algorithm": "G-PPO", "observation": "LeaderTask (31 features, see usv_formation/core/tasks.py)",
+                   "action": "normalised [-1,1]^2 -> rudder +-20 deg, speed [0,5] m/s (gym_env.unit_to_command)",
+                   "hidden": self.cfg.hidden, "config": asdict(self.cfg), "steps": self.steps, **(extra or {})}
+        path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2))
