@@ -43,6 +43,16 @@ def test_leader_task_batched_and_deterministic():
     assert not np.allclose(a.world.goal[0], a.world.goal[1])
 
 
+def test_auto_reset_keeps_the_collision_report():
+    task = LeaderTask("triangle_static", 2, auto_reset=True)
+    task.world.vessels.eta[0, 0] = [100.0, 14.0, 0.0]  # inside the obstacle at (100, 14)
+    task.world.sense()
+    _, r, term, _, info = task.step(np.array([[0.0, 1.0], [0.0, 1.0]]))
+    assert term[0] and info["collision"][0] and not info["success"][0] and r[0] == -1000.0
+    assert not info["collision"][1]
+    assert task.world.obs["collided"][0, 0] == False  # noqa: E712 - the restarted episode is clear
+
+
 def test_leader_reaching_goal_is_success():
     task = LeaderTask("triangle_static", 1, auto_reset=False)
     ctrl = LOSLeader(task.world)
@@ -82,6 +92,7 @@ def test_auto_reset_reports_final_observation():
     ctrl = FORCAFollowers(task.world)
     _, rew, term, _, info = task.step(ctrl())
     assert term[1] and info["collision"][1] and info["done_mask"][1]
+    assert info["follower_collision"][1, :2].all()  # still reported after the restart
     assert "final_observation" in info
     assert task.lengths[1] == 0 and task.world.t[1] == 0.0  # restarted
     assert task.world.t[0] == task.world.dt

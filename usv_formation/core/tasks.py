@@ -138,7 +138,7 @@ class LeaderTask(_Task):
         gd = w.goal - eta[:, :2]
         heading_err = wrap_angle(np.arctan2(gd[:, 1], gd[:, 0]) - eta[:, 2])
         reached = d_now < w.scenario.goal_radius
-        collided = w.obs["collided"][:, 0]
+        collided = w.obs["collided"][:, 0].copy()  # a copy: an auto-reset rewrites the world's arrays
         d_m = w.obs["leader_scan"].min(axis=-1)
         reward, parts = leader_reward(d_prev, d_now, heading_err, d_m, collided, reached & ~collided, self.rp)
         terminated = reached | collided
@@ -217,7 +217,7 @@ class FormationTask(_Task):
         w.step(rudder, speed)
         self._update_reached()
         o = w.obs
-        collided = o["collided"]
+        collided = o["collided"].copy()  # a copy: an auto-reset rewrites the world's arrays
         d_m = o["follower_scan"].min(axis=-1)
         v_new = np.hypot(o["orca_velocity"][..., 0], o["orca_velocity"][..., 1])
         reward, parts = follower_reward(o["follower_error"], v_new, o["speed"][:, 1:], d_m, collided[:, 1:], self.rp)

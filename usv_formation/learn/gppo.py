@@ -46,6 +46,7 @@ class GPPOConfig:
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
     hidden: int = 128  # Table 1
+    reward_scale: float = 0.01  # rewards are multiplied by this for learning (returns are reported unscaled)
     total_steps: int = 2_000_000
     seed: int = 0
     reward_overrides: dict = field(default_factory=dict)
@@ -99,7 +100,7 @@ class GPPOTrainer:
             done = term | trunc
             buf["obs"][t], buf["act"][t] = self.obs, act
             buf["logp"][t], buf["val"][t] = dist.log_prob(act).sum(-1), val
-            buf["rew"][t] = torch.as_tensor(rew, dtype=torch.float32)
+            buf["rew"][t] = torch.as_tensor(rew * cfg.reward_scale, dtype=torch.float32)
             buf["done"][t] = torch.as_tensor(done, dtype=torch.float32)
             for e in np.flatnonzero(done):
                 self.episodes.append({"success": bool(info["success"][e]), "collision": bool(info["collision"][e]),
