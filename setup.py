@@ -38,6 +38,10 @@ setup(
     entry_points={
         "console_scripts": [
             "usv-formation = usv_formation.cli:main",
+            "sim_node = usv_formation.ros.sim_node:main",
+            "leader_node = usv_formation.ros.leader_node:main",
+            "follower_node = usv_formation.ros.follower_node:main",
+            "replay_node = usv_formation.ros.replay_node:main",
         ],
     },
 )

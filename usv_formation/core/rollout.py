@@ -31,6 +31,29 @@ class Trajectory:
     ships: list = field(default_factory=list)
     outcome: str = "running"
 
+    @classmethod
+    def from_arrays(cls, scenario: Scenario, *, t, eta, nu, rudder, speed_cmd, expected, follower_error,
+                    clearance, circles=None, ships=None, outcome: str = "unknown") -> "Trajectory":
+        """A trajectory from per-step arrays (first axis: step), e.g. read back from a bag.
+
+        Shapes as :meth:`arrays` returns them: ``t`` (T,), ``eta``/``nu`` (T, V, 3), ``rudder``/
+        ``speed_cmd``/``clearance`` (T, V), ``expected`` (T, F, 2), ``follower_error`` (T, F),
+        ``circles`` (T, C, 3) and ``ships`` (T, S, 5) (empty if None).
+        """
+        t = np.asarray(t, dtype=float)
+        n = len(t)
+        circles = np.zeros((n, 0, 3)) if circles is None else np.asarray(circles, dtype=float)
+        ships = np.zeros((n, 0, 5)) if ships is None else np.asarray(ships, dtype=float)
+        fields = dict(t=t, eta=eta, nu=nu, rudder=rudder, speed_cmd=speed_cmd, expected=expected,
+                      follower_error=follower_error, clearance=clearance, circles=circles, ships=ships)
+        for k, v in fields.items():
+            if len(v) != n:
+                raise ValueError(f"Trajectory.from_arrays: {k!r} has {len(v)} steps, 't' has {n}")
+        traj = cls(scenario, outcome=outcome)
+        for k, v in fields.items():
+            setattr(traj, k, [np.asarray(x) if k != "t" else float(x) for x in v])
+        return traj
+
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(getattr(self, k)) for k in
                 ("t", "eta", "nu", "rudder", "speed_cmd", "expected", "follower_error", "clearance", "circles", "ships")}

@@ -1,0 +1,525 @@
+"""ROS 2 policy nodes, bag reading and bag replay.
+
+The nodes run as separate processes (``processes`` fixture) and talk to a probe node in this
+process over DDS, on a domain of this module's own (61..80) with discovery limited to this
+host. Every process is ended at teardown, also on failure.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
+from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
+
+from conftest import wait_for  # noqa: E402
+from usv_formation.core.controllers import FORCAFollowers, LOSLeader, SteeringParams  # noqa: E402
+from usv_formation.core.params import ParameterError  # noqa: E402
+from usv_formation.core.rollout import summarize  # noqa: E402
+from usv_formation.core.scenario import load_scenario, parse_scenario  # noqa: E402
+from usv_formation.core.tasks import LeaderTask  # noqa: E402
+from usv_formation.core.vessel import VesselParams  # noqa: E402
+from usv_formation.core.world import FormationParams, World  # noqa: E402
+from usv_formation.ros import convert  # noqa: E402
+from usv_formation.ros.bag_reader import (  # noqa: E402
+    message_to_dict, read_bag, read_bag_mcap, trajectory_from_bag)
+from usv_formation.ros.follower_node import forca_from_senses, follower_offset  # noqa: E402
+from usv_formation.ros.leader_node import (  # noqa: E402
+    CMD_QOS, LATCHED_QOS, LEADER_POLICIES, OBS_QOS, EpisodeTracker, LeaderObservation, ObservationMatcher,
+    make_leader_policy)
+
+DOMAIN = 61 + os.getpid() % 20  # this module's own range (61..80)
+BEAMS = np.arange(convert.N_BEAMS) * convert.ANGLE_INCREMENT
+STEER = SteeringParams.from_params(FormationParams.from_file(), VesselParams.from_file())
+
+
+@pytest.fixture
+def ros_env(ros_env):
+    env = dict(ros_env)
+    env["ROS_DOMAIN_ID"] = str(DOMAIN)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return env
+
+
+@pytest.fixture
+def probe(ros_env, monkeypatch, tmp_path):
+    """A node in this process on the test's domain, spun in a background thread."""
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN))
+    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
+    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "probe_log"))
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(f"test_probe_{os.getpid()}", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    th = threading.Thread(target=ex.spin, daemon=True)
+    th.start()
+    try:
+        yield node
+    finally:
+        ex.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        th.join(timeout=5.0)
+
+
+class Inbox(list):
+    """(arrival monotonic time, message) of one subscription of the probe."""
+
+    def __init__(self, node, msg_type, topic, qos, raw):
+        super().__init__()
+        self.node = node
+        self.sub = node.create_subscription(msg_type, topic, lambda m: self.append((time.monotonic(), m)), qos,
+                                            raw=raw)
+
+    def close(self):
+        self.node.destroy_subscription(self.sub)
+
+
+def _inbox(node, msg_type, topic, qos=CMD_QOS, raw=False) -> Inbox:
+    return Inbox(node, msg_type, topic, qos, raw)
+
+
+def _cmd_for(box, t):
+    for _, m in list(box):
+        if convert.ns_from_stamp(m.header.stamp) == convert.ns_from_stamp(convert.stamp_from_seconds(t)):
+            return m
+    return None
+
+
+def _wait_matched(node, pubs, cmd_topic, proc, processes, name, timeout=20.0):
+    def ok():
+        assert proc.poll() is None, f"{name} exited early:\n{processes.log(name)}"
+        return all(p.get_subscription_count() > 0 for p in pubs) and node.count_publishers(cmd_topic) > 0
+
+    wait_for(ok, timeout, what=f"{name} to discover the probe")
+
+
+# ----------------------------------------------------------------------- pure parts (no DDS)
+
+def test_los_policy_equals_engine_los_leader():
+    sc = load_scenario("triangle_static", overrides={"leader": {
+        "start": [0.0, 0.0, 0.0], "goal": [200.0, 0.0], "goal_radius": 5.0, "cruise_speed": 4.0,
+        "waypoints": [50.0, 30.0, 110.0, -30.0]}})
+    task = LeaderTask(sc, 1, auto_reset=False)
+    w = task.world
+    eng = LOSLeader(w)
+    pol = make_leader_policy("los", steering=SteeringParams.from_world(w), scenario=w.scenario,
+                             cruise_speed=w.scenario.cruise_speed, goal_radius=w.scenario.goal_radius)
+    for _ in range(120):
+        obs = LeaderObservation(0.0, w.vessels.eta[0, 0].copy(), w.vessels.nu[0, 0].copy(), w.obs["leader_scan"][0],
+                                w.goal[0].copy())
+        got = pol.act(obs)
+        a = eng(w)
+        assert got == (a[0, 0], a[0, 1])
+        task.step(a)
+    assert pol.wp_index == eng.wp_index[0] > 0
+
+
+def test_forca_from_senses_equals_engine_when_nothing_in_range():
+    sc = parse_scenario({"name": "solo", "kind": "scripted", "duration": 60.0,
+                         "leader": {"start": [0.0, 0.0, 30.0], "goal": [150.0, 80.0], "cruise_speed": 3.0},
+                         "formation": {"layout": "column", "n_followers": 1, "spacing": 15.0,
+                                       "followers_start": [-30.0, 10.0, 0.0]}})
+    w = World(sc, 1)
+    lead, fol = LOSLeader(w), FORCAFollowers(w)
+    st = SteeringParams.from_world(w)
+    for _ in range(60):
+        a, ld = fol(w), lead(w)
+        eta, nu = w.vessels.eta[0], w.vessels.nu[0]
+        r = forca_from_senses(eta[1], nu[1], w.obs["follower_scan"][0, 0], BEAMS, 60.0, eta[0], nu[0],
+                              sc.offsets_d[0], sc.offsets_theta[0], w.fp, st, w.dt)
+        assert r["n_neighbors"] == 0
+        np.testing.assert_allclose(r["expected"], w.obs["expected"][0, 0], atol=1e-12)
+        np.testing.assert_allclose(r["v_pref"], w.obs["pref_velocity"][0, 0], atol=1e-12)
+        np.testing.assert_allclose(r["v_new"], w.obs["orca_velocity"][0, 0], atol=1e-12)
+        np.testing.assert_allclose([r["rudder"], r["speed"]], a[0, 0], atol=1e-12)
+        w.step(np.array([[ld[0, 0], a[0, 0, 0]]]), np.array([[ld[0, 1], a[0, 0, 1]]]))
+
+
+def test_forca_from_senses_avoids_a_lidar_return():
+    fp = FormationParams.from_file()
+    eta, nu = np.array([0.0, 0.0, 0.0]), np.array([3.0, 0.0, 0.0])
+    lead_eta, lead_nu = np.array([40.0, 0.0, 0.0]), np.array([3.0, 0.0, 0.0])  # expected point 40 m ahead
+    free = forca_from_senses(eta, nu, np.full(24, 60.0), BEAMS, 60.0, lead_eta, lead_nu, 0.0, 0.0, fp, STEER, 0.5)
+    assert free["v_new"][0] > 4.0 and abs(free["v_new"][1]) < 1e-9 and free["n_neighbors"] == 0
+    ranges = np.full(24, 60.0)
+    ranges[0] = 9.0  # something dead ahead at 9 m
+    blocked = forca_from_senses(eta, nu, ranges, BEAMS, 60.0, lead_eta, lead_nu, 0.0, 0.0, fp, STEER, 0.5)
+    assert blocked["n_neighbors"] == 1
+    assert blocked["v_new"][0] < free["v_new"][0] - 1.0  # slows down / turns away
+    # an object in range but astern does not hold it back
+    ranges = np.full(24, 60.0)
+    ranges[12] = 9.0
+    astern = forca_from_senses(eta, nu, ranges, BEAMS, 60.0, lead_eta, lead_nu, 0.0, 0.0, fp, STEER, 0.5)
+    np.testing.assert_allclose(astern["v_new"], free["v_new"], atol=1e-9)
+
+
+def test_forca_from_senses_breaks_the_symmetric_deadlock():
+    fp = FormationParams.from_file()
+    eta, nu = np.array([0.0, 0.0, 0.0]), np.array([0.3, 0.0, 0.0])  # slowed down in front of ...
+    lead_eta, lead_nu = np.array([60.0, 0.0, 0.0]), np.array([3.0, 0.0, 0.0])
+    ranges = np.full(24, 60.0)
+    ranges[0] = 8.0  # ... one return dead ahead, right on the way to the expected position
+    args = (eta, nu, ranges, BEAMS, 60.0, lead_eta, lead_nu, 0.0, 0.0, fp, STEER, 0.5)
+    plain = forca_from_senses(*args, deadlock_bias_deg=0.0)
+    assert abs(plain["v_new"][1]) < 1e-9 and plain["v_new"][0] < 0.5 * plain["v_pref"][0]  # stuck in front of it
+    tie = forca_from_senses(*args, deadlock_bias_deg=20.0)
+    assert tie["biased"] and tie["v_new"][0] >= plain["v_new"][0] and tie["v_new"][1] < -0.5  # to starboard
+    assert tie["rudder"] < 0.0
+    free = forca_from_senses(eta, nu, np.full(24, 60.0), *args[3:], deadlock_bias_deg=20.0)
+    assert not free["biased"]
+
+
+def test_follower_offset_from_scenario_or_explicit():
+    sc = load_scenario("hexagon")
+    assert follower_offset(sc, 2) == (pytest.approx(20.0), pytest.approx(math.pi / 3))
+    assert follower_offset(None, 1, 12.0, -90.0) == (12.0, pytest.approx(-math.pi / 2))
+    with pytest.raises(ParameterError, match="follower_id"):
+        follower_offset(sc, 7)
+    with pytest.raises(ParameterError, match="offset_angle_deg"):
+        follower_offset(sc, 1, 12.0)
+    with pytest.raises(ParameterError, match="scenario"):
+        follower_offset(None, 1)
+
+
+def test_observation_matcher_joins_by_stamp_and_survives_rewind():
+    m = ObservationMatcher(["a", "b"])
+    assert m.add("a", 10, "a10") is None
+    assert m.add("b", 5, "b5") is None  # a different stamp
+    assert m.add("goal", 10, "g10") is None  # not required, but joined when there
+    assert m.add("b", 10, "b10") == (10, {"a": "a10", "b": "b10", "goal": "g10"})
+    assert 5 not in m.pending  # older incomplete sets are dropped
+    assert m.add("a", 0, "a0") is None and m.add("b", 0, "b0") is not None  # a rewound stream from t = 0
+    m.require("status")
+    assert m.add("a", 20, 1) is None and m.add("b", 20, 2) is None
+    assert m.add("status", 20, {"episode": 1})[1]["status"] == {"episode": 1}
+
+
+def test_episode_tracker_sees_new_episodes_and_rewinds():
+    e = EpisodeTracker()
+    assert e.update(0.0, {"episode": 1}) is None and e.update(0.5, {"episode": 1}) is None
+    assert e.update(1.0, {"episode": 2}) == "episode 2"  # the sim's clock keeps running over episodes
+    assert e.update(1.5, None) is None
+    assert "time went back" in e.update(0.0, None)
+
+
+def test_unknown_policy_names_the_allowed_ones():
+    with pytest.raises(ParameterError, match=r"parameter 'policy'.*allowed: \['los'\]"):
+        LEADER_POLICIES.make("gppo_typo")
+
+
+# ----------------------------------------------------------------------- nodes over DDS
+
+def _odom(t, vessel, eta, nu):
+    return convert.odom_msg(convert.stamp_from_seconds(t), vessel, eta, nu)
+
+
+def _scan(t, vessel, ranges=None):
+    return convert.scan_msg(convert.stamp_from_seconds(t), vessel, np.full(24, 60.0) if ranges is None else ranges)
+
+
+def test_leader_node_answers_with_the_stamp_and_turns_toward_the_goal(processes, probe):
+    proc = processes.start("leader", "usv_formation.ros.leader_node", "--ros-args", "-p", "policy:=los")
+    p_odom = probe.create_publisher(Odometry, "leader/odom", OBS_QOS)
+    p_scan = probe.create_publisher(LaserScan, "leader/scan", OBS_QOS)
+    p_goal = probe.create_publisher(PoseStamped, "leader/goal", LATCHED_QOS)
+    box = _inbox(probe, JointState, "leader/cmd")
+    _wait_matched(probe, [p_odom, p_scan, p_goal], "/leader/cmd", proc, processes, "leader")
+
+    # heading east at 2 m/s, goal due north: the bearing is +90 deg, so the rudder goes to port (> 0)
+    p_goal.publish(convert.goal_msg(convert.stamp_from_seconds(1.5), [0.0, 100.0]))
+    p_odom.publish(_odom(1.5, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+    p_scan.publish(_scan(1.5, "leader"))
+    cmd = wait_for(lambda: _cmd_for(box, 1.5), 10.0, what="leader/cmd stamped 1.5 s")
+    rudder, speed = convert.parse_cmd(cmd)
+    assert rudder == pytest.approx(STEER.rudder_max)  # a 90 deg error saturates at +20 deg
+    assert 0.0 < speed <= 5.0
+
+    # a new goal due south (a new episode): starboard rudder (< 0)
+    p_goal.publish(convert.goal_msg(convert.stamp_from_seconds(2.0), [0.0, -100.0]))
+    time.sleep(0.5)  # the goal travels on its own topic; let it arrive first
+    p_odom.publish(_odom(2.0, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+    p_scan.publish(_scan(2.0, "leader"))
+    cmd = wait_for(lambda: _cmd_for(box, 2.0), 10.0, what="leader/cmd stamped 2.0 s")
+    assert convert.parse_cmd(cmd)[0] == pytest.approx(-STEER.rudder_max)
+
+    # an odom without the scan of its stamp is not answered
+    p_odom.publish(_odom(2.5, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+    p_scan.publish(_scan(2.4, "leader"))
+    time.sleep(0.7)
+    assert _cmd_for(box, 2.5) is None and _cmd_for(box, 2.4) is None
+    assert len(box) == 2 and proc.poll() is None
+
+    # with a sim status (as sim_node sends it), goal and status of the same stamp are joined too
+    p_status = probe.create_publisher(String, "sim/status", LATCHED_QOS)
+    wait_for(lambda: p_status.get_subscription_count() > 0, 10.0, what="leader_node to see sim/status")
+
+    def status(t, episode):
+        p_status.publish(String(data=json.dumps({"stamp_ns": convert.ns_from_stamp(convert.stamp_from_seconds(t)),
+                                                 "episode": episode})))
+
+    status(3.0, 1)
+    p_odom.publish(_odom(3.0, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+    p_scan.publish(_scan(3.0, "leader"))
+    time.sleep(0.7)
+    assert _cmd_for(box, 3.0) is None  # no goal stamped 3.0 yet
+    p_goal.publish(convert.goal_msg(convert.stamp_from_seconds(3.0), [0.0, 100.0]))
+    cmd = wait_for(lambda: _cmd_for(box, 3.0), 10.0, what="leader/cmd stamped 3.0 s")
+    assert convert.parse_cmd(cmd)[0] > 0.0  # the goal that came with the observation counts
+    for t, ep in ((3.5, 1), (4.0, 2)):  # the sim's clock runs on into episode 2
+        p_goal.publish(convert.goal_msg(convert.stamp_from_seconds(t), [0.0, 100.0]))
+        status(t, ep)
+        p_odom.publish(_odom(t, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+        p_scan.publish(_scan(t, "leader"))
+        wait_for(lambda: _cmd_for(box, t), 10.0, what=f"leader/cmd stamped {t} s")
+    wait_for(lambda: "new episode (episode 2)" in processes.log("leader"), 5.0, what="the episode-2 reset in the log")
+
+
+def test_follower_node_answers_with_the_stamp_and_heads_for_its_expected_position(processes, probe):
+    proc = processes.start("follower", "usv_formation.ros.follower_node", "--ros-args", "-p", "follower_id:=2",
+                           "-p", "offset_distance:=20.0", "-p", "offset_angle_deg:=90.0")
+    p_odom = probe.create_publisher(Odometry, "follower_2/odom", OBS_QOS)
+    p_scan = probe.create_publisher(LaserScan, "follower_2/scan", OBS_QOS)
+    p_lead = probe.create_publisher(Odometry, "leader/odom", OBS_QOS)
+    box = _inbox(probe, JointState, "follower_2/cmd")
+    _wait_matched(probe, [p_odom, p_scan, p_lead], "/follower_2/cmd", proc, processes, "follower")
+    fp = FormationParams.from_file()
+    lead_eta, lead_nu = [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]  # leader heading east: expected point (0, 20)
+
+    def observe(t, eta, leader_t=None):
+        p_lead.publish(_odom(t if leader_t is None else leader_t, "leader", lead_eta, lead_nu))
+        p_odom.publish(_odom(t, "follower_2", eta, [1.0, 0.0, 0.0]))
+        p_scan.publish(_scan(t, "follower_2"))
+
+    # south-west of its place, heading east: it must turn to port (north-east)
+    observe(3.0, [-10.0, -5.0, 0.0])
+    cmd = wait_for(lambda: _cmd_for(box, 3.0), 10.0, what="follower_2/cmd stamped 3.0 s")
+    rudder, speed = convert.parse_cmd(cmd)
+    ref = forca_from_senses([-10.0, -5.0, 0.0], [1.0, 0.0, 0.0], np.full(24, 60.0), BEAMS, 60.0, lead_eta, lead_nu,
+                            20.0, math.pi / 2, fp, STEER, 0.5)
+    assert ref["expected"] == pytest.approx([0.0, 20.0])
+    assert rudder > 0.0 and speed > 0.0
+    assert (rudder, speed) == (pytest.approx(ref["rudder"], abs=1e-9), pytest.approx(ref["speed"], abs=1e-9))
+
+    # north-west of its place: starboard (toward the south-east)
+    observe(3.5, [-10.0, 40.0, 0.0])
+    cmd = wait_for(lambda: _cmd_for(box, 3.5), 10.0, what="follower_2/cmd stamped 3.5 s")
+    assert convert.parse_cmd(cmd)[0] < 0.0
+
+    # the leader's odometry of another stamp does not complete an observation
+    observe(4.0, [-10.0, -5.0, 0.0], leader_t=3.9)
+    time.sleep(0.7)
+    assert _cmd_for(box, 4.0) is None
+    p_lead.publish(_odom(4.0, "leader", lead_eta, lead_nu))
+    wait_for(lambda: _cmd_for(box, 4.0), 10.0, what="follower_2/cmd stamped 4.0 s")
+    assert proc.poll() is None
+
+
+@pytest.mark.parametrize("module, allowed", [("usv_formation.ros.leader_node", "'los'"),
+                                             ("usv_formation.ros.follower_node", "'forca'")])
+def test_nodes_reject_an_unknown_policy(processes, module, allowed):
+    proc = processes.start("node", module, "--ros-args", "-p", "policy:=no_such_policy", "-p", "follower_id:=1",
+                           "-p", "scenario:=triangle_static")
+    rc = proc.wait(timeout=25)
+    log = processes.log("node")
+    assert rc != 0, log
+    assert "parameter 'policy'" in log and "no_such_policy" in log and allowed in log, log
+
+
+# ----------------------------------------------------------------------- bags
+
+def _write_bag(path: Path, items):
+    """items: (topic, msg, t_ns) with rclpy messages -> an MCAP rosbag2 bag, with the rosbags writer."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    conns = {}
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        for topic, msg, t_ns in items:
+            if topic not in conns:
+                mod = type(msg).__module__.split(".")
+                conns[topic] = w.add_connection(topic, f"{mod[0]}/msg/{type(msg).__name__}", typestore=ts)
+            w.write(conns[topic], t_ns, serialize_message(msg))
+    return path
+
+
+def _marker(ns, mid, mtype, x, y, sx, sy, stamp):
+    mk = Marker()
+    mk.header.stamp = stamp
+    mk.header.frame_id = "map"
+    mk.ns, mk.id, mk.type, mk.action = ns, mid, mtype, Marker.ADD
+    mk.pose.position.x, mk.pose.position.y = x, y
+    mk.pose.orientation.w = 1.0
+    mk.scale.x, mk.scale.y, mk.scale.z = sx, sy, 1.0
+    return mk
+
+
+def _run_items(n_steps=6, dt=0.5):
+    """A small two-vessel run: leader + follower_1, every topic the sim publishes."""
+    items = []
+    for k in range(n_steps):
+        t = k * dt
+        st = convert.stamp_from_seconds(t)
+        t_ns = int(1e9 * t) + 1000
+        le = [2.0 * t, 0.0, 0.0]
+        fe = [2.0 * t - 10.0, 1.0 + 0.1 * k, 0.05 * k]
+        items += [("/clock", convert.clock_msg(t), t_ns),
+                  ("/leader/odom", convert.odom_msg(st, "leader", le, [2.0, 0.0, 0.0]), t_ns + 1),
+                  ("/leader/scan", convert.scan_msg(st, "leader", np.linspace(5.0, 60.0, 24)), t_ns + 2),
+                  ("/follower_1/odom", convert.odom_msg(st, "follower_1", fe, [2.0, 0.1, 0.01]), t_ns + 3),
+                  ("/follower_1/scan", convert.scan_msg(st, "follower_1", np.full(24, 30.0 - k)), t_ns + 4),
+                  ("/formation/expected", convert.expected_msg(st, [[le[0] - 10.0, 0.0]], 0.0), t_ns + 5),
+                  ("/leader/cmd", convert.cmd_msg(st, 0.01 * k, 3.0), t_ns + 6),
+                  ("/follower_1/cmd", convert.cmd_msg(st, -0.02 * k, 2.5), t_ns + 7)]
+        if k == 0:
+            ma = MarkerArray()
+            ma.markers = [_marker("circles", 0, Marker.CYLINDER, 50.0, 5.0, 8.0, 8.0, st),
+                          _marker("target_ships", 0, Marker.CUBE, 80.0, -20.0, 30.0, 6.0, st)]
+            items += [("/leader/goal", convert.goal_msg(st, [100.0, 0.0]), t_ns + 8),
+                      ("/world/markers", ma, t_ns + 9)]
+    return items
+
+
+def test_bag_readers_agree_with_each_other_and_with_what_was_written(tmp_path):
+    items = _run_items()
+    bag = _write_bag(tmp_path / "run", items)
+    a, b = read_bag(bag), read_bag_mcap(bag)
+    assert set(a) == set(b) == {t for t, _, _ in items}
+    for topic in a:
+        want = [(t_ns, message_to_dict(deserialize_message(serialize_message(m), type(m))))
+                for tp, m, t_ns in items if tp == topic]
+        got_a = [(t, message_to_dict(m)) for t, m in a[topic]]
+        got_b = [(t, message_to_dict(m)) for t, m in b[topic]]
+        assert got_a == got_b == want, topic
+    # a single .mcap file reads the same as its bag directory
+    (mcap_file,) = sorted(bag.glob("*.mcap"))
+    assert [t for t, _ in read_bag(mcap_file)["/leader/odom"]] == [t for t, _ in a["/leader/odom"]]
+
+
+def test_trajectory_from_bag_feeds_summary_and_plot(tmp_path):
+    from usv_formation.plots import plot_run
+
+    bag = _write_bag(tmp_path / "run", _run_items(n_steps=6))
+    traj = trajectory_from_bag(bag)
+    arr = traj.arrays()
+    assert arr["t"].tolist() == [0.0, 0.5, 1.0, 1.5, 2.0, 2.5]
+    assert arr["eta"].shape == (6, 2, 3) and arr["eta"][3, 1] == pytest.approx([-7.0, 1.3, 0.15])
+    assert arr["nu"][0, 1] == pytest.approx([2.0, 0.1, 0.01])
+    # the command shown at step k is the one that answered step k-1
+    assert arr["speed_cmd"][:, 0].tolist() == [0.0] + [3.0] * 5
+    assert arr["rudder"][:, 1] == pytest.approx([0.0] + [-0.02 * k for k in range(5)])
+    assert arr["follower_error"][:, 0] == pytest.approx(np.hypot(0.0, 1.0 + 0.1 * np.arange(6)))
+    assert arr["clearance"][:, 0] == pytest.approx(np.full(6, 5.0))
+    assert arr["circles"][0].tolist() == [[50.0, 5.0, 4.0]]
+    assert arr["ships"][0, 0] == pytest.approx([80.0, -20.0, 0.0, 15.0, 3.0])
+    assert traj.scenario.leader_goal.tolist() == [100.0, 0.0]
+    s = summarize(traj)
+    assert s["time_s"] == 2.5 and s["final_follower_error_m"] == [pytest.approx(1.5)]
+    assert plot_run(traj, tmp_path / "run.png").stat().st_size > 10_000
+    # the same world recorded under a namespace is found by itself
+    ns_items = [(tp if tp == "/clock" else "/w1" + tp, m, t) for tp, m, t in _run_items(n_steps=6)]
+    ns_traj = trajectory_from_bag(_write_bag(tmp_path / "ns_run", ns_items))
+    np.testing.assert_array_equal(ns_traj.arrays()["eta"], arr["eta"])
+
+
+def _replay_bag(tmp_path, n=10, dt_s=0.15):
+    items = []
+    for k in range(n):
+        t = k * dt_s
+        t_ns = 5_000_000_000 + int(round(t * 1e9))  # a bag need not start at 0
+        items.append(("/clock", convert.clock_msg(t), t_ns))
+        items.append(("/leader/odom", convert.odom_msg(convert.stamp_from_seconds(t), "leader", [k, 0.0, 0.0],
+                                                       [1.0, 0.0, 0.0]), t_ns + 1_000_000))
+    return _write_bag(tmp_path / "replay", items), items
+
+
+def _play(processes, probe, bag, name, *params, expect=None, timeout=20.0):
+    odom = _inbox(probe, Odometry, "/leader/odom", qos=OBS_QOS, raw=True)
+    clock = _inbox(probe, Clock, "/clock", qos=OBS_QOS, raw=True)
+    args = ["--ros-args", "-p", f"bag:={bag}", "-p", "wait_for_subscribers_s:=15.0"]
+    for p in params:
+        args += ["-p", p]
+    proc = processes.start(name, "usv_formation.ros.replay_node", *args)
+    rc = proc.wait(timeout=timeout)
+    assert rc == 0, processes.log(name)
+    if expect is not None:
+        wait_for(lambda: len(odom) >= expect and len(clock) >= expect, 5.0, what="all replayed messages")
+    return odom, clock
+
+
+def test_replay_node_replays_in_order_at_the_recorded_timing(processes, probe, tmp_path):
+    bag, items = _replay_bag(tmp_path)
+    want_odom = [serialize_message(m) for tp, m, _ in items if tp == "/leader/odom"]
+    want_clock = [serialize_message(m) for tp, m, _ in items if tp == "/clock"]
+    spans = {}
+    for rate in (1.0, 2.0):
+        odom, clock = _play(processes, probe, bag, f"replay_{rate}", f"rate:={rate}", expect=10)
+        assert [bytes(m) for _, m in odom] == want_odom
+        assert [bytes(m) for _, m in clock] == want_clock
+        arrivals = np.array([t for t, _ in odom])
+        gaps = np.diff(arrivals)
+        # arrival times carry the subscriber's scheduling jitter on a loaded 2-core machine,
+        # so single gaps get a wide band; the spans below average over nine gaps
+        assert np.median(gaps) == pytest.approx(0.15 / rate, rel=0.35), gaps
+        spans[rate] = arrivals[-1] - arrivals[0]
+        odom.close()  # the next round gets fresh inboxes
+        clock.close()
+    assert spans[1.0] == pytest.approx(9 * 0.15, rel=0.25)
+    assert spans[2.0] / spans[1.0] == pytest.approx(0.5, rel=0.25)
+
+
+def test_replay_node_start_offset_and_loop(processes, probe, tmp_path):
+    bag, items = _replay_bag(tmp_path)
+    want_odom = [serialize_message(m) for tp, m, _ in items if tp == "/leader/odom"]
+    # start 0.6 s into the bag: the first four steps (0, 0.15, 0.3, 0.45 s) are skipped
+    odom, clock = _play(processes, probe, bag, "offset", "start_offset_s:=0.6", "rate:=4.0", expect=6)
+    time.sleep(0.3)
+    assert [bytes(m) for _, m in odom] == want_odom[4:]
+    odom.close()
+    clock.close()
+    # looping (one topic of the two): plays over and over until stopped
+    box = _inbox(probe, Odometry, "/leader/odom", qos=OBS_QOS, raw=True)
+    proc = processes.start("loop", "usv_formation.ros.replay_node", "--ros-args", "-p", f"bag:={bag}",
+                           "-p", "loop:=true", "-p", "rate:=8.0", "-p", "wait_for_subscribers_s:=15.0",
+                           "-p", "topics:=[/leader/odom]")
+    wait_for(lambda: len(box) >= 25, 20.0, what="three passes of a looping replay")
+    assert proc.poll() is None
+    got = [bytes(m) for _, m in box[:20]]
+    assert got == want_odom + want_odom
+    assert processes.stop(proc) in (0, -2)
+
+
+@pytest.mark.parametrize("params, name", [((), "bag"), (("bag:=/no/such/bag",), "bag"), (("rate:=0.0",), "rate"),
+                                          (("rate:=-2.0",), "rate")])
+def test_replay_node_rejects_bad_parameters(processes, tmp_path, params, name):
+    if name == "rate":
+        params = (f"bag:={_replay_bag(tmp_path)[0]}",) + params
+    args = ["--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    proc = processes.start("bad", "usv_formation.ros.replay_node", *args)
+    rc = proc.wait(timeout=25)
+    log = processes.log("bad")
+    assert rc == 2, log
+    assert f"parameter '{name}'" in log, log

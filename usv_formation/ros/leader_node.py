@@ -1,0 +1,482 @@
+"""``leader_node``: the virtual leader's decision maker as a ROS 2 node (decentralised).
+
+It sees what the leader itself senses and answers every observation with a command::
+
+    subscribes  leader/odom  (nav_msgs/Odometry)       own pose (map) and body velocity
+                leader/scan  (sensor_msgs/LaserScan)   own lidar, 24 beams
+                leader/goal  (geometry_msgs/PoseStamped)
+    publishes   leader/cmd   (sensor_msgs/JointState)  [rudder, surge], stamped with the
+                                                        stamp of the observation it answers
+
+    optional    sim/status   (std_msgs/String, JSON)   the sim's episode number and step stamp
+
+An observation is the ``odom`` and ``scan`` with the same ``header.stamp`` (the sim stamps all
+observations of step k with t_k; in lockstep it waits for the ``cmd`` stamped t_k). Once a
+``sim/status`` has been seen (``sim_node`` publishes odom, scan, goal and status for every
+observation, the status carrying the stamp as ``stamp_ns``), the goal and the status of the
+same stamp are joined too, so that the answer to the first observation of an episode already
+knows that episode's goal and number. Without a status (a trainer, a test) the latest goal
+counts. Each observation is answered once; a repeated one (the sim republishes while it waits)
+gets the same command again without stepping the policy.
+
+The policy is reset (a new episode) when the sim's episode number changes (``sim_node`` keeps
+its clock running over episodes), when the stamps go backwards (a replayed or restarted
+stream) or when a goal at a new position arrives.
+
+Parameters:
+
+- ``policy`` (string, ``los``): the decision maker, from :data:`LEADER_POLICIES`
+  (``los``: line-of-sight waypoint guidance, :func:`usv_formation.core.controllers.los_command`).
+  A learned policy plugs in by subclassing :class:`LeaderPolicy` and registering it with
+  :func:`register_leader_policy`; an unknown name is refused, listing the known ones.
+- ``scenario`` (string, optional): scenario name or file; gives the leader's waypoint path,
+  its goal until a ``leader/goal`` arrives, and the defaults of ``cruise_speed``,
+  ``goal_radius``. Without it the leader steers straight for the goal. If a goal arrives that
+  is not the scenario's, the path is dropped and the leader steers straight for that goal.
+- ``cruise_speed`` (m/s, scenario's or 4.0), ``goal_radius`` (m, scenario's or 10.0),
+  ``acceptance_radius`` (m, 15.0), ``slow_down_distance`` (m, 30.0).
+- ``vessel_params``, ``formation_params`` (file paths, default the shipped
+  ``params/vessel.yaml`` and ``params/formation.yaml``): action limits and steering gains.
+- ``status_topic`` (string, ``sim/status``; empty: none): where the sim's status comes from.
+
+QoS: observations and commands are reliable, volatile, keep-last 10 (lockstep must not
+lose a command); goal and status subscriptions are reliable and transient-local (keep-last
+10), matching the sim's latched publishers, so that a goal published once before this node
+started still arrives.
+
+Run: ``leader_node --ros-args -p scenario:=triangle_static`` (or ``ros2 run usv_formation
+leader_node ...``); a namespace (``-r __ns:=/world1``) prefixes every topic.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rcl_interfaces.msg import ParameterDescriptor
+
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import JointState, LaserScan
+from std_msgs.msg import String
+
+from ..core.controllers import SteeringParams, los_command, los_waypoint_index
+from ..core.params import ParameterError
+from ..core.scenario import Scenario, load_scenario
+from ..core.vessel import VesselParams
+from ..core.world import FormationParams
+from . import convert
+
+__all__ = [
+    "LEADER_POLICIES",
+    "LeaderObservation",
+    "LeaderPolicy",
+    "LOSPolicy",
+    "LeaderNode",
+    "EpisodeTracker",
+    "ObservationMatcher",
+    "parse_status",
+    "PolicyRegistry",
+    "declare",
+    "make_leader_policy",
+    "register_leader_policy",
+    "run_node",
+    "main",
+]
+
+OBS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+CMD_QOS = OBS_QOS
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+# ---------------------------------------------------------------------------------------------
+# policies
+# ---------------------------------------------------------------------------------------------
+
+class PolicyRegistry:
+    """Named policy classes of one role; :meth:`make` refuses unknown names, listing the known ones."""
+
+    def __init__(self, role: str):
+        self.role = role
+        self._classes: dict[str, type] = {}
+
+    def register(self, name: str) -> Callable[[type], type]:
+        def deco(cls: type) -> type:
+            self._classes[name] = cls
+            cls.name = name
+            return cls
+        return deco
+
+    def names(self) -> list[str]:
+        return sorted(self._classes)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._classes
+
+    def make(self, name: str, **kwargs):
+        if name not in self._classes:
+            raise ParameterError(f"parameter 'policy': unknown {self.role} policy {name!r}; allowed: {self.names()}")
+        return self._classes[name](**kwargs)
+
+
+@dataclass
+class LeaderObservation:
+    """What the leader senses at one step (SI, map frame ENU; body velocity)."""
+
+    t: float  # s, sim time of the observation
+    eta: np.ndarray  # (3,) x, y, psi
+    nu: np.ndarray  # (3,) u, v, r
+    ranges: np.ndarray  # (n_beams,) m, counter-clockwise from the bow
+    goal: np.ndarray  # (2,) x, y
+    range_max: float = 60.0
+    extra: dict = field(default_factory=dict)
+
+
+class LeaderPolicy:
+    """Base class of leader decision makers: :meth:`reset` at a new episode, :meth:`act` per observation.
+
+    Constructors take keyword arguments: ``scenario`` (Scenario or None), ``steering``
+    (:class:`SteeringParams`), ``cruise_speed``, ``goal_radius``, ``acceptance_radius``,
+    ``slow_down_distance`` and ``node`` (the ROS node, for extra parameters), and should accept
+    and ignore the ones they do not need (``**kwargs``).
+    """
+
+    name = ""
+
+    def reset(self) -> None:
+        """Forget the episode's state (waypoint index, recurrent state, ...)."""
+
+    def act(self, obs: LeaderObservation) -> tuple[float, float]:
+        """``(rudder_rad, speed_mps)`` within the action space."""
+        raise NotImplementedError
+
+
+LEADER_POLICIES = PolicyRegistry("leader")
+register_leader_policy = LEADER_POLICIES.register
+
+
+def make_leader_policy(name: str, **kwargs) -> LeaderPolicy:
+    return LEADER_POLICIES.make(name, **kwargs)
+
+
+@register_leader_policy("los")
+class LOSPolicy(LeaderPolicy):
+    """Line-of-sight guidance along the scenario's waypoint path (or straight to the goal)."""
+
+    def __init__(self, *, steering: SteeringParams, scenario: Scenario | None = None, cruise_speed: float = 4.0,
+                 goal_radius: float = 10.0, acceptance_radius: float = 15.0, slow_down_distance: float = 30.0,
+                 **_ignored: Any):
+        self.steering = steering
+        self.path = None
+        if scenario is not None and scenario.random is None:
+            self.path = np.asarray(scenario.leader_waypoints, dtype=float)
+        self.cruise_speed = float(cruise_speed)
+        self.goal_radius = float(goal_radius)
+        self.acceptance_radius = float(acceptance_radius)
+        self.slow_down_distance = float(slow_down_distance)
+        self.wp_index = 0
+
+    def reset(self) -> None:
+        self.wp_index = 0
+
+    def waypoints(self, goal: np.ndarray) -> np.ndarray:
+        """The path if it ends at ``goal``, else the goal alone."""
+        if self.path is not None and np.allclose(self.path[-1], goal, atol=1e-3):
+            return self.path
+        return np.asarray(goal, dtype=float)[None]
+
+    def act(self, obs: LeaderObservation) -> tuple[float, float]:
+        wps = self.waypoints(obs.goal)
+        self.wp_index = int(los_waypoint_index(obs.eta[:2], wps, self.wp_index, self.acceptance_radius))
+        rudder, speed = los_command(obs.eta, obs.nu, wps[self.wp_index], obs.goal, self.cruise_speed,
+                                    self.goal_radius, self.steering, self.slow_down_distance)
+        return float(rudder), float(speed)
+
+
+# ---------------------------------------------------------------------------------------------
+# node helpers (shared with follower_node)
+# ---------------------------------------------------------------------------------------------
+
+def declare(node: Node, name: str, default, kind: type, description: str = ""):
+    """Declare a parameter that accepts ``kind`` or a compatible literal (``-p x:=20`` for a float,
+    ``-p b:=true``), validate the type and return the value; a wrong type raises
+    :class:`ParameterError` naming the parameter."""
+    desc = ParameterDescriptor(description=description, dynamic_typing=True)
+    value = node.declare_parameter(name, default, desc).value
+    try:
+        if kind is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError
+            return float(value)
+        if kind is int:
+            if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
+                raise TypeError
+            return int(value)
+        if kind is bool:
+            if isinstance(value, bool):
+                return value
+            if isinstance(value, str) and value.lower() in ("true", "false"):
+                return value.lower() == "true"
+            raise TypeError
+        if kind is str:
+            if not isinstance(value, str):
+                raise TypeError
+            return value
+    except TypeError:
+        raise ParameterError(f"parameter {name!r} must be of type {kind.__name__}, got {value!r}") from None
+    return value
+
+
+def stamp_key(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+class ObservationMatcher:
+    """Joins messages of several sources by stamp (integer nanoseconds).
+
+    :meth:`add` stores a message under its source and stamp and returns ``(stamp, {source: msg})``
+    once every *required* source has one for that stamp (the set is then removed; messages of
+    other sources that came for the same stamp are in it too). Sets older than the newest
+    complete one are dropped, and at most ``keep`` stamps are held. A stamp older than the last
+    complete one means the stream was rewound (a new run): what is pending is dropped.
+    :meth:`require` adds a required source (e.g. once a sim shows that it publishes one).
+    """
+
+    def __init__(self, required: list[str], keep: int = 64):
+        self.required = set(required)
+        self.keep = keep
+        self.pending: dict[int, dict[str, Any]] = {}
+        self.last_complete: int | None = None
+
+    def require(self, source: str) -> None:
+        self.required.add(source)
+
+    def clear(self) -> None:
+        self.pending.clear()
+        self.last_complete = None
+
+    def add(self, source: str, key: int, msg) -> tuple[int, dict[str, Any]] | None:
+        if self.last_complete is not None and key < self.last_complete:
+            self.pending = {k: v for k, v in self.pending.items() if k <= key}
+            self.last_complete = None
+        slot = self.pending.setdefault(key, {})
+        slot[source] = msg
+        if self.required <= slot.keys():
+            # complete; incomplete sets of earlier stamps will not be answered any more
+            self.pending = {k: v for k, v in self.pending.items() if k > key}
+            self.last_complete = key
+            return key, slot
+        if len(self.pending) > self.keep:
+            for k in sorted(self.pending)[: len(self.pending) - self.keep]:
+                del self.pending[k]
+        return None
+
+
+def parse_status(msg) -> tuple[int, dict] | None:
+    """``(stamp_ns, info)`` of a ``sim/status`` message (JSON with ``stamp_ns`` and ``episode``), or None."""
+    try:
+        info = json.loads(msg.data)
+        return int(info["stamp_ns"]), info
+    except (ValueError, TypeError, KeyError):
+        return None
+
+
+class EpisodeTracker:
+    """Tells when a new episode starts: the sim's episode number changes (``sim/status``), or the
+    observation time goes backwards (a rewound stream: a replayed bag, a restarted trainer)."""
+
+    def __init__(self):
+        self.episode = None
+        self.last_t: float | None = None
+
+    def update(self, t: float, status: dict | None) -> str | None:
+        why = None
+        ep = status.get("episode") if status else None
+        if ep is not None:
+            if self.episode is not None and ep != self.episode:
+                why = f"episode {ep}"
+            self.episode = ep
+        if why is None and self.last_t is not None and t < self.last_t:
+            why = f"time went back from {self.last_t:.3f} s to {t:.3f} s"
+        self.last_t = t
+        return why
+
+
+def load_common_params(node: Node):
+    """``vessel_params`` / ``formation_params`` files -> (VesselParams, FormationParams)."""
+    vpath = declare(node, "vessel_params", "", str, "vessel parameter file (default: shipped params/vessel.yaml)")
+    fpath = declare(node, "formation_params", "", str, "formation parameter file (default: params/formation.yaml)")
+    vp = VesselParams.from_file(vpath) if vpath else VesselParams.from_file()
+    fp = FormationParams.from_file(fpath) if fpath else FormationParams.from_file()
+    return vp, fp
+
+
+def load_scenario_param(node: Node) -> Scenario | None:
+    name = declare(node, "scenario", "", str, "scenario name or file (optional)")
+    if not name:
+        return None
+    try:
+        return load_scenario(name)
+    except ParameterError as e:
+        raise ParameterError(f"parameter 'scenario': {e}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# the node
+# ---------------------------------------------------------------------------------------------
+
+class LeaderNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("leader_node", **kwargs)
+        policy_name = declare(self, "policy", "los", str, f"leader policy, one of {LEADER_POLICIES.names()}")
+        if policy_name not in LEADER_POLICIES:  # before loading anything else: fail fast and clearly
+            LEADER_POLICIES.make(policy_name)
+        self.scenario = load_scenario_param(self)
+        sc = self.scenario
+        vp, fp = load_common_params(self)
+        cruise = declare(self, "cruise_speed", float(sc.cruise_speed) if sc else 4.0, float, "m/s")
+        goal_radius = declare(self, "goal_radius", float(sc.goal_radius) if sc else 10.0, float, "m")
+        acceptance = declare(self, "acceptance_radius", 15.0, float, "m; waypoint switching")
+        slow = declare(self, "slow_down_distance", 30.0, float, "m; speed falls off within it of the goal")
+        if not 0.0 <= cruise <= vp.action_speed_max:
+            raise ParameterError(f"parameter 'cruise_speed' must be in [0, {vp.action_speed_max}] m/s, got {cruise}")
+        for pname, val in (("goal_radius", goal_radius), ("acceptance_radius", acceptance),
+                           ("slow_down_distance", slow)):
+            if not (math.isfinite(val) and val > 0):
+                raise ParameterError(f"parameter {pname!r} must be a number > 0, got {val}")
+        self.steering = SteeringParams.from_params(fp, vp)
+        self.policy: LeaderPolicy = make_leader_policy(
+            policy_name, steering=self.steering, scenario=sc, cruise_speed=cruise, goal_radius=goal_radius,
+            acceptance_radius=acceptance, slow_down_distance=slow, node=self, vessel_params=vp,
+            formation_params=fp)
+        self.policy_name = policy_name
+        status_topic = declare(self, "status_topic", "sim/status", str,
+                               "the sim's JSON status (episode number, stamp); empty: not used")
+        self.goal: np.ndarray | None = np.asarray(sc.leader_goal, dtype=float).copy() if sc and sc.random is None else None
+        self.latest_goal: np.ndarray | None = None
+        self.matcher = ObservationMatcher(["odom", "scan"])
+        self.episodes = EpisodeTracker()
+        self.last_answer: tuple[int, float, float] | None = None
+        self.n_answered = 0
+        self.n_resets = 0
+        self._waiting: tuple[int, dict] | None = None  # a complete observation waiting for a goal
+
+        self.cmd_pub = self.create_publisher(JointState, "leader/cmd", CMD_QOS)
+        self.create_subscription(PoseStamped, "leader/goal", self._on_goal, LATCHED_QOS)
+        if status_topic:
+            self.create_subscription(String, status_topic, self._on_status, LATCHED_QOS)
+        self.create_subscription(Odometry, "leader/odom", lambda m: self._on_obs("odom", m), OBS_QOS)
+        self.create_subscription(LaserScan, "leader/scan", lambda m: self._on_obs("scan", m), OBS_QOS)
+        self.get_logger().info(
+            f"leader_node: policy {policy_name!r}, scenario {sc.name if sc else None!r}, "
+            f"cruise {cruise} m/s, goal radius {goal_radius} m"
+            + ("" if self.goal is None else f", goal {self.goal.tolist()} (until leader/goal says otherwise)"))
+
+    # -------------------------------------------------------------- callbacks
+    def _reset(self, why: str) -> None:
+        self.policy.reset()
+        self.last_answer = None
+        self.n_resets += 1
+        self.get_logger().info(f"new episode ({why}): policy reset")
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        xy = np.array([msg.pose.position.x, msg.pose.position.y], dtype=float)
+        if not np.all(np.isfinite(xy)):
+            self.get_logger().warning(f"ignoring a non-finite goal {xy.tolist()}")
+            return
+        self.latest_goal = xy
+        done = self.matcher.add("goal", stamp_key(msg.header.stamp), xy)
+        if done is not None:
+            self._answer(*done)
+        elif self._waiting is not None:
+            key, obs = self._waiting
+            self._waiting = None
+            self._answer(key, obs)
+
+    def _on_status(self, msg) -> None:
+        parsed = parse_status(msg)
+        if parsed is None:
+            return
+        if "status" not in self.matcher.required:
+            # this sim publishes, per observation, odom, scan, goal and status with one stamp: join all
+            self.matcher.require("status")
+            self.matcher.require("goal")
+        done = self.matcher.add("status", *parsed)
+        if done is not None:
+            self._answer(*done)
+
+    def _on_obs(self, source: str, msg) -> None:
+        done = self.matcher.add(source, stamp_key(msg.header.stamp), msg)
+        if done is not None:
+            self._answer(*done)
+
+    def _answer(self, key: int, msgs: dict) -> None:
+        odom, scan = msgs["odom"], msgs["scan"]
+        if self.last_answer is not None and self.last_answer[0] == key:  # a repeated observation
+            self._publish(odom.header.stamp, self.last_answer[1], self.last_answer[2])
+            return
+        goal = msgs.get("goal", self.latest_goal)
+        if goal is None and self.goal is None:
+            self._waiting = (key, msgs)
+            self.get_logger().warning("observation without a goal yet (no scenario, no leader/goal): waiting",
+                                      throttle_duration_sec=5.0)
+            return
+        t = convert.seconds_from_stamp(odom.header.stamp)
+        why = self.episodes.update(t, msgs.get("status"))
+        if goal is not None:
+            if self.goal is not None and not np.allclose(self.goal, goal, atol=1e-6) and why is None:
+                why = f"new goal {np.round(goal, 3).tolist()}"
+            self.goal = np.asarray(goal, dtype=float)
+        if why is not None:
+            self._reset(why)
+        eta, nu = convert.odom_to_state(odom)
+        ranges = np.asarray(convert.scan_to_ranges(scan), dtype=float)
+        obs = LeaderObservation(t=t, eta=np.asarray(eta, dtype=float), nu=np.asarray(nu, dtype=float), ranges=ranges,
+                                goal=self.goal.copy(), range_max=float(scan.range_max))
+        rudder, speed = self.policy.act(obs)
+        self.last_answer = (key, rudder, speed)
+        self._publish(odom.header.stamp, rudder, speed)
+
+    def _publish(self, stamp, rudder: float, speed: float) -> None:
+        self.cmd_pub.publish(convert.cmd_msg(stamp, float(rudder), float(speed)))
+        self.n_answered += 1
+
+
+def run_node(node_factory: Callable[[], Node], name: str, args=None) -> int:
+    """Init rclpy, build the node, spin until Ctrl-C / shutdown; a :class:`ParameterError` while
+    building it is reported on stderr, naming the parameter, and gives exit status 2."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = node_factory()
+        except ParameterError as e:
+            print(f"{name}: {e}", file=sys.stderr, flush=True)
+            return 2
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main(args=None) -> None:
+    sys.exit(run_node(LeaderNode, "leader_node", args))
+
+
+if __name__ == "__main__":
+    main()
