@@ -62,6 +62,45 @@ def _print_summary(summary) -> None:
     print(f"  max speed {summary['max_speed_mps']:.2f} m/s, max rudder {summary['max_rudder_deg']:.1f} deg")
 
 
+def _cmd_train(args) -> int:
+    from .learn.gppo import GPPOConfig, GPPOTrainer
+
+    if args.who != "leader":
+        print("usv-formation: error: only 'train leader' (G-PPO) exists so far; the followers' MAPPO/MHA-MAPPO "
+              "trainers are not written yet", file=sys.stderr)
+        return 2
+    overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight}
+    cfg = GPPOConfig(n_dynamic_obstacles=args.obstacles, n_envs=args.envs, total_steps=args.steps, seed=args.seed,
+                     reward_overrides=overrides)
+    trainer = GPPOTrainer(cfg)
+    trainer.train(progress=True, checkpoint=args.out)
+    print(f"saved {args.out} (+ .json sidecar, .history.json)")
+    return 0
+
+
+def _obstacle_list(text: str) -> list[int]:
+    if "-" in text:
+        lo, hi = (int(x) for x in text.split("-", 1))
+        return list(range(lo, hi + 1))
+    return [int(x) for x in text.split(",")]
+
+
+def _cmd_evaluate(args) -> int:
+    from .learn.evaluate import evaluate_leader
+
+    rows = []
+    for n in _obstacle_list(args.obstacles):
+        r = evaluate_leader(args.policy, model=args.model, obstacles=n, episodes=args.episodes, seed=args.seed)
+        rows.append(r)
+        nav = "-" if r["navigation_time_s"] is None else f"{r['navigation_time_s']:.1f} s"
+        print(f"{args.policy:5s} obstacles {n:2d}: success {r['success_rate']:.3f}  collisions {r['collision_rate']:.3f}"
+              f"  timeouts {r['timeout_rate']:.3f}  navigation time {nav}  average reward {r['average_reward']:.1f}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+    return 0
+
+
 def _cmd_scenarios(args) -> int:
     from .core.scenario import available_scenarios, load_scenario
 
@@ -89,6 +128,24 @@ def main(argv=None) -> int:
     rr.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds")
     rr.add_argument("--require-success", action="store_true", help="exit 1 unless the episode succeeds")
     rr.set_defaults(func=_cmd_ros_run)
+    t = sub.add_parser("train", help="train a policy in-process on the batched engine")
+    t.add_argument("who", choices=["leader", "followers"])
+    t.add_argument("--obstacles", type=int, default=10, help="dynamic obstacles per arena (1..10)")
+    t.add_argument("--steps", type=int, default=4_000_000, help="environment steps")
+    t.add_argument("--envs", type=int, default=128)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--safety-form", choices=["paper", "shaped"], default="shaped")
+    t.add_argument("--safety-weight", type=float, default=0.01)
+    t.add_argument("--out", default="out/gppo_leader.pt")
+    t.set_defaults(func=_cmd_train)
+    ev = sub.add_parser("evaluate", help="success rate, navigation time, reward, collisions on fresh seeds")
+    ev.add_argument("--policy", choices=["gppo", "los"], required=True)
+    ev.add_argument("--model", default=None, help="checkpoint (.pt with its .json sidecar) for learned policies")
+    ev.add_argument("--obstacles", default="10", help="N, a list '1,5,10' or a range '1-10'")
+    ev.add_argument("--episodes", type=int, default=500)
+    ev.add_argument("--seed", type=int, default=10_000, help="episode k uses seed + k")
+    ev.add_argument("--json", default=None)
+    ev.set_defaults(func=_cmd_evaluate)
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
     s.set_defaults(func=_cmd_scenarios)
     args = ap.parse_args(argv)

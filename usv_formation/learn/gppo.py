@@ -171,7 +171,9 @@ class GPPOTrainer:
                 "return": float(np.mean([e["return"] for e in ep])),
                 "time": float(np.mean([e["time"] for e in ep if e["success"]] or [math.nan]))}
 
-    def train(self, progress=True, log_dir: str | None = None) -> list[dict]:
+    def train(self, progress=True, checkpoint: str | Path | None = None, checkpoint_every: int = 20) -> list[dict]:
+        """Train to ``total_steps``; with ``checkpoint`` the model, its sidecar and the history
+        are saved every ``checkpoint_every`` updates and at the end (a crash loses little)."""
         from tqdm import tqdm
 
         history = []
@@ -185,6 +187,9 @@ class GPPOTrainer:
             history.append(row)
             bar.update(self.cfg.rollout_steps * self.cfg.n_envs)
             bar.set_postfix(ep=rec["episodes"], success=f"{rec['success_rate']:.2f}", ret=f"{rec['return']:.0f}")
+            if checkpoint and (len(history) % checkpoint_every == 0 or self.steps >= self.cfg.total_steps):
+                self.save(checkpoint, {"train_wall_s": time.time() - t0, "training_success_rate_last_200": rec["success_rate"]})
+                Path(checkpoint).with_suffix(".history.json").write_text(json.dumps(history, default=float))
         bar.close()
         return history
 
