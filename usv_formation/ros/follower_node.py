@@ -85,6 +85,7 @@ from ..core.controllers import SteeringParams, forca_command
 from ..core.orca import orca_velocity
 from ..core.params import ParameterError
 from ..core.scenario import Scenario
+from ..core.vessel import body_to_world
 from ..core.world import FormationParams
 from . import convert
 from std_msgs.msg import String
@@ -158,11 +159,6 @@ def make_follower_policy(name: str, **kwargs) -> FollowerPolicy:
     return FOLLOWER_POLICIES.make(name, **kwargs)
 
 
-def _world_velocity(eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
-    c, s = math.cos(eta[2]), math.sin(eta[2])
-    return np.array([c * nu[0] - s * nu[1], s * nu[0] + c * nu[1]])
-
-
 def forca_from_senses(eta, nu, ranges, beam_angles, range_max: float, leader_eta, leader_nu, offset_d: float,
                       offset_theta: float, fp: FormationParams, steering: SteeringParams, control_period: float,
                       scan_point_radius: float = 0.5, stop_speed: float = 0.15,
@@ -181,9 +177,9 @@ def forca_from_senses(eta, nu, ranges, beam_angles, range_max: float, leader_eta
     expected = fm.expected_positions(leader_eta[:2], np.asarray(chi), np.array([offset_d]),
                                      np.array([offset_theta]))[0]
     pos = eta[:2]
-    vel = _world_velocity(eta, nu)
+    vel = body_to_world(eta[2], nu[:2])
     max_speed = steering.max_speed
-    pref = _world_velocity(leader_eta, leader_nu) + fp.pref_gain * (expected - pos)
+    pref = body_to_world(leader_eta[2], leader_nu[:2]) + fp.pref_gain * (expected - pos)
     sp = math.hypot(pref[0], pref[1])
     pref = pref * min(1.0, max_speed / max(sp, 1e-12))
     r = np.asarray(ranges, dtype=float)
