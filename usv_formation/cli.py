@@ -69,7 +69,11 @@ def _cmd_train(args) -> int:
         print("usv-formation: error: only 'train leader' (G-PPO) exists so far; the followers' MAPPO/MHA-MAPPO "
               "trainers are not written yet", file=sys.stderr)
         return 2
-    overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight}
+    import torch
+
+    torch.set_num_threads(1)  # deterministic under the seed; on 2 cores the engine is the bottleneck anyway
+    overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight,
+                 "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight}
     cfg = GPPOConfig(n_dynamic_obstacles=args.obstacles, n_envs=args.envs, total_steps=args.steps, seed=args.seed,
                      reward_overrides=overrides)
     trainer = GPPOTrainer(cfg)
@@ -136,6 +140,8 @@ def main(argv=None) -> int:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--safety-form", choices=["paper", "shaped"], default="shaped")
     t.add_argument("--safety-weight", type=float, default=0.01)
+    t.add_argument("--distance-weight", type=float, default=1.0)
+    t.add_argument("--yaw-weight", type=float, default=0.2)
     t.add_argument("--out", default="out/gppo_leader.pt")
     t.set_defaults(func=_cmd_train)
     ev = sub.add_parser("evaluate", help="success rate, navigation time, reward, collisions on fresh seeds")
