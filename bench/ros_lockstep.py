@@ -1,0 +1,282 @@
+"""Lockstep throughput over ROS 2: our ``sim_node`` + agents against a bare rclpy lockstep.
+
+    .venv/bin/python bench/ros_lockstep.py [--repeats 3] [--rounds 2000] [--steps 1500]
+        [--executors single events] [--layouts procs one] [--no-ours] [--json out/ros_lockstep.json]
+
+*Bare* (``bench/bare_lockstep_agents.py``): a sim process publishes, per round and per vessel,
+a 24-range ``LaserScan`` and an ``Odometry`` stamped with the round's time and waits until all
+7 agents (leader + 6 followers) answered with a ``JointState`` of that stamp. Agents run as 7
+processes (``procs``) or as 7 nodes in one process (``one``), with rclpy's
+SingleThreadedExecutor (``single``) or ``rclpy.experimental.EventsExecutor`` (``events``).
+Nothing but transport and executor: the floor under any lockstep sim in rclpy.
+
+*Ours*: ``sim_node`` (``mode:=lockstep``, scenario ``six_dynamic``: 6 followers, 5 target
+ships), ``leader_node`` (LOS) and 6 ``follower_node`` (F-ORCA) processes, as a user would
+start them; steps/s from the sim's ``sim/status`` (JSON ``total_steps``), received by an
+observer node in this process, between the ``--warmup``-th status and the last one. Our
+nodes use the SingleThreadedExecutor, so the ratio is taken against bare ``procs``/``single``
+of the same repeat. Episodes that end (collision, success, the scenario's 150 s) restart
+inside the sim (a new World, which the rate includes); ``max_steps`` ends the run.
+
+Repeats alternate between the configurations (bare per executor and layout, then ours) so
+that load from other processes on the machine spreads over all of them; medians are reported.
+``--ours-executor events`` runs the same nodes through ``bench/events_shim.py`` with the
+EventsExecutor patched in (a what-if: how much of the gap is the executor); the ratio is then
+taken against bare ``procs``/``events``.
+
+Every process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and ``ROS_DOMAIN_ID``
+``--domain`` (default 91), in its own process group, ended in a ``finally`` block.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _ros_procs import (  # noqa: E402
+    BENCH,
+    REPO,
+    ProcessGroup,
+    exit_on_sigterm,
+    events_executor_available,
+    machine_info,
+    median,
+    ros_env,
+    spread,
+)
+
+N_VESSELS = 7
+
+
+def run_bare(env, log_dir: Path, executor: str, layout: str, rounds: int, warmup: int, tag: str) -> dict:
+    agents = BENCH / "bare_lockstep_agents.py"
+    with ProcessGroup(env, log_dir) as pg:
+        if layout == "procs":
+            for i in range(N_VESSELS):
+                pg.start_py(f"{tag}_agent{i}", str(agents), "agents", "--ids", str(i), "--executor", executor)
+        else:
+            pg.start_py(f"{tag}_agents", str(agents), "agents", "--ids", *map(str, range(N_VESSELS)),
+                        "--executor", executor)
+        sim = pg.start_py(f"{tag}_sim", str(agents), "sim", "--vessels", str(N_VESSELS), "--rounds", str(rounds),
+                          "--warmup", str(warmup), "--executor", executor)
+        deadline = time.monotonic() + rounds / 20 + 120
+        while sim.poll() is None:
+            pg.cpu_snapshot()
+            if time.monotonic() > deadline:
+                return {"error": "bare sim did not finish", "log": pg.log(f"{tag}_sim")[-2000:]}
+            time.sleep(0.25)
+        out = pg.log(f"{tag}_sim")
+        cpu = dict(pg.cpu)
+    for line in out.splitlines():
+        if line.startswith("RESULT "):
+            res = json.loads(line[7:])
+            # whole-process CPU (start-up and warm-up included) per timed round: an upper bound
+            n = max(1, res.get("rounds", 1))
+            agents = sum(c for k, c in cpu.items() if "_agent" in k)
+            res["cpu_ms_per_round"] = {"sim": round(cpu.get(f"{tag}_sim", 0.0) * 1e3 / n, 3),
+                                       "agents_total": round(agents * 1e3 / n, 3)}
+            return res
+    return {"error": f"no RESULT from the bare sim (rc {sim.returncode})", "log": out[-2000:]}
+
+
+class StatusObserver:
+    """A node in this process that records (wall time, total_steps, status) of every ``sim/status``."""
+
+    def __init__(self, ns: str, domain_env: dict):
+        import os
+
+        os.environ.update({k: domain_env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR")})
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import String
+
+        self.rclpy = rclpy
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node("bench_status_observer", namespace=ns, context=self.ctx)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self.samples: list[tuple[float, int]] = []
+        self.last: dict | None = None
+        self.node.create_subscription(String, "sim/status", self._cb, qos)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def _cb(self, msg) -> None:
+        st = json.loads(msg.data)
+        self.samples.append((time.perf_counter(), int(st["total_steps"])))
+        self.last = st
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=max(0.0, min(0.1, end - time.monotonic())))
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.ctx)
+
+
+def run_ours(env, log_dir: Path, steps: int, warmup: int, scenario: str, tag: str, ns: str,
+             observer: StatusObserver, profile_dir: Path | None = None, executor: str = "single",
+             py_spy: str | None = None) -> dict:
+    observer.samples.clear()
+    observer.last = None
+    ns_args = ["-r", f"__ns:={ns}"]
+
+    def mod(name: str) -> list[str]:
+        # "events": the same nodes, run through bench/events_shim.py (EventsExecutor patched in)
+        return ["-m", name] if executor == "single" else [str(BENCH / "events_shim.py"), name]
+    sim_cmd = [*mod("usv_formation.ros.sim_node"), "--ros-args", *ns_args, "-p", f"scenario:={scenario}",
+               "-p", "mode:=lockstep", "-p", f"max_steps:={steps}"]
+    if profile_dir is not None and executor == "single":
+        sim_cmd = ["-m", "cProfile", "-o", str(profile_dir / f"{tag}_sim.prof"), *sim_cmd]
+    with ProcessGroup(env, log_dir) as pg:
+        pg.start_py(f"{tag}_leader", *mod("usv_formation.ros.leader_node"), "--ros-args", *ns_args,
+                    "-p", f"scenario:={scenario}")
+        for i in range(1, 7):
+            pg.start_py(f"{tag}_follower{i}", *mod("usv_formation.ros.follower_node"), "--ros-args", *ns_args,
+                        "-p", f"follower_id:={i}", "-p", f"scenario:={scenario}")
+        if py_spy:
+            sim = pg.start(f"{tag}_sim", [py_spy, "record", "--format", "raw", "--rate", "250", "--nonblocking",
+                                          "-o", str(log_dir / f"{tag}_sim.pyspy.txt"), "--", sys.executable, *sim_cmd])
+        else:
+            sim = pg.start_py(f"{tag}_sim", *sim_cmd)
+        deadline = time.monotonic() + steps / 10 + 180
+        cpu_at_warmup = None
+        while sim.poll() is None and time.monotonic() < deadline:
+            observer.spin_for(0.5)
+            cpu = dict(pg.cpu_snapshot())
+            if cpu_at_warmup is None and observer.samples and observer.samples[-1][1] >= warmup:
+                cpu_at_warmup = (observer.samples[-1][1], cpu)
+            dead = [n for n, p in pg.procs if p is not sim and p.poll() is not None]
+            if dead:
+                return {"error": f"{dead} exited early", "log": pg.log(dead[0])[-2000:]}
+        observer.spin_for(1.0)  # the sim lingers for its latched last status
+        rc = sim.poll()
+        sim_log = pg.log(f"{tag}_sim")
+    s = observer.samples
+    if rc is None or len(s) < warmup + 10:
+        return {"error": f"sim rc {rc}, {len(s)} status samples", "log": sim_log[-2000:]}
+    # first sample at or after the warm-up step, last sample
+    i0 = next(i for i, (_, k) in enumerate(s) if k >= warmup)
+    (t0, k0), (t1, k1) = s[i0], s[-1]
+    last = observer.last or {}
+    cpu_ms_per_step = {}
+    if cpu_at_warmup is not None and k1 > cpu_at_warmup[0]:
+        for name, c in pg.cpu.items():
+            c0 = cpu_at_warmup[1].get(name)
+            if c0 is not None:
+                cpu_ms_per_step[name.split("_", 2)[-1]] = round((c - c0) * 1e3 / (k1 - cpu_at_warmup[0]), 3)
+    misses = last.get("misses", {})
+    return {"steps": k1 - k0, "seconds": t1 - t0, "steps_per_s": (k1 - k0) / (t1 - t0), "total_steps": k1,
+            "misses": sum(misses.values()) if isinstance(misses, dict) else misses, "misses_by_vessel": misses,
+            "stale": last.get("stale"), "rejected": last.get("rejected"), "episode": last.get("episode"),
+            "step_ms_last": last.get("step_ms"), "sim_rc": rc, "cpu_ms_per_step": cpu_ms_per_step,
+            "episode_ends": [ln.split("]: ", 1)[-1] for ln in sim_log.splitlines() if "episode" in ln and "ended" in ln]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=2000, help="timed bare rounds per run")
+    ap.add_argument("--steps", type=int, default=1500, help="max_steps of our sim per run (incl. warm-up)")
+    ap.add_argument("--warmup", type=int, default=100, help="rounds/steps before timing starts")
+    ap.add_argument("--executors", nargs="+", default=["single", "events"], choices=["single", "events"])
+    ap.add_argument("--layouts", nargs="+", default=["procs", "one"], choices=["procs", "one"])
+    ap.add_argument("--scenario", default="six_dynamic")
+    ap.add_argument("--no-ours", action="store_true", help="bare transport only")
+    ap.add_argument("--ours-executor", choices=["single", "events"], default="single",
+                    help="'events': run our nodes through bench/events_shim.py (a what-if; the nodes use 'single')")
+    ap.add_argument("--no-bare", action="store_true", help="ours only")
+    ap.add_argument("--profile", action="store_true", help="run our sim under cProfile (prof files in the log dir)")
+    ap.add_argument("--py-spy", action="store_true",
+                    help="sample our sim with py-spy (collapsed stacks in the log dir; pip install py-spy)")
+    ap.add_argument("--domain", type=int, default=91, help="ROS_DOMAIN_ID for every process of this run")
+    ap.add_argument("--log-dir", default=None, help="where process logs go (default: a temp dir)")
+    ap.add_argument("--json", default=None, help="write all results here")
+    args = ap.parse_args(argv)
+    exit_on_sigterm()
+
+    log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix="ros_lockstep_"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    env = ros_env(args.domain, log_dir)
+    execs = [e for e in args.executors if e != "events" or events_executor_available()]
+    if len(execs) < len(args.executors):
+        print("rclpy.experimental.EventsExecutor not available: skipped")
+    configs = [] if args.no_bare else [(e, lay) for e in execs for lay in args.layouts]
+    results: dict = {"machine": machine_info(), "args": vars(args), "bare": {f"{e}/{lay}": [] for e, lay in configs},
+                     "ours": [], "ratio": []}
+    print(f"ROS_DOMAIN_ID={args.domain}, LOCALHOST discovery; logs in {log_dir}", flush=True)
+    observer = None if args.no_ours else StatusObserver("/bench_ours", env)
+    try:
+        for r in range(args.repeats):
+            for e, lay in configs:
+                res = run_bare(env, log_dir, e, lay, args.rounds, args.warmup, f"r{r}_bare_{e}_{lay}")
+                results["bare"][f"{e}/{lay}"].append(res)
+                print(f"[repeat {r + 1}] bare {e:6s} {lay:5s}: "
+                      + (f"{res['rounds_per_s']:7.1f} rounds/s  (round p50 {res['round_ms_p50']:.2f} ms, "
+                         f"p99 {res['round_ms_p99']:.2f} ms, misses {res['misses']})" if "error" not in res
+                         else f"ERROR {res['error']}"), flush=True)
+            if observer is not None:
+                prof = log_dir if (args.profile and r == 0) else None
+                res = run_ours(env, log_dir, args.steps, args.warmup, args.scenario, f"r{r}_ours", "/bench_ours",
+                               observer, prof, args.ours_executor,
+                               shutil.which("py-spy", path=str(Path(sys.executable).parent)) if args.py_spy else None)
+                results["ours"].append(res)
+                if "error" in res:
+                    print(f"[repeat {r + 1}] ours: ERROR {res['error']}\n{res.get('log', '')}", flush=True)
+                else:
+                    ref = f"{args.ours_executor}/procs"
+                    bare = results["bare"].get(ref, [])
+                    b = bare[-1].get("rounds_per_s") if bare else None
+                    ratio = res["steps_per_s"] / b if b else None
+                    results["ratio"].append(ratio)
+                    print(f"[repeat {r + 1}] ours (sim_node + leader_node + 6 follower_node): "
+                          f"{res['steps_per_s']:7.1f} steps/s over {res['steps']} steps, misses {res['misses']}, "
+                          f"stale {res['stale']}" + (f"; ratio to bare {ref} {ratio:.2f}" if ratio else ""),
+                          flush=True)
+            save(results, args.json)  # partial results survive an interrupted run
+    finally:
+        if observer is not None:
+            observer.close()
+
+    summary = {}
+    print("\nmedians over", args.repeats, "repeats (min..max):")
+    for key, runs in results["bare"].items():
+        xs = [x.get("rounds_per_s") for x in runs]
+        summary[f"bare {key}"] = median(xs)
+        print(f"  bare {key:14s} {median(xs) or float('nan'):7.1f} rounds/s  ({spread(xs)})")
+    if results["ours"]:
+        xs = [x.get("steps_per_s") for x in results["ours"]]
+        summary["ours"] = median(xs)
+        print(f"  ours ({args.ours_executor}){median(xs) or float('nan'):13.1f} steps/s   ({spread(xs)})")
+        rs = [x for x in results["ratio"] if x is not None]
+        if rs:
+            summary[f"ratio_ours_to_bare_{args.ours_executor}_procs"] = median(rs)
+            print(f"  ratio ours / bare {args.ours_executor}/procs (per repeat, median): {median(rs):.2f} "
+                  f"({min(rs):.2f}..{max(rs):.2f})")
+    results["summary"] = summary
+    save(results, args.json)
+    if args.json:
+        print("wrote", args.json)
+    return 0
+
+
+def save(results: dict, path: str | None) -> None:
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
