@@ -30,7 +30,7 @@ from .lidar import MAX_RANGE, N_BEAMS, scan
 from .orca import build_obstacles, orca_velocities
 from .params import get_float, get_section, load_ros_params, params_dir
 from .scenario import Scenario, sample_random_episodes
-from .vessel import VesselBatch, VesselParams
+from .vessel import VesselBatch, VesselParams, body_to_world
 
 
 @dataclass(frozen=True)
@@ -243,9 +243,7 @@ class World:
         obs: dict[str, np.ndarray] = {}
         obs["leader_scan"] = scan(eta[:, :1], circles, segments, ships, np.array([-1]))[:, 0]
         lead_clear = clearance(eta[:, :1, :2], circles, segments, ships, np.array([-1]))[:, 0]
-        psi = eta[..., 2]
-        c, s = np.cos(psi), np.sin(psi)
-        vel_world = np.stack([c * nu[..., 0] - s * nu[..., 1], s * nu[..., 0] + c * nu[..., 1]], axis=-1)
+        vel_world = body_to_world(eta[..., 2], nu[..., :2])
         obs["velocity"] = vel_world
         obs["speed"] = np.hypot(nu[..., 0], nu[..., 1])
         obs["leader_clearance"] = lead_clear
