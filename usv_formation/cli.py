@@ -63,22 +63,42 @@ def _print_summary(summary) -> None:
 
 
 def _cmd_train(args) -> int:
-    from .learn.gppo import GPPOConfig, GPPOTrainer
-
-    if args.who != "leader":
-        print("usv-formation: error: only 'train leader' (G-PPO) exists so far; the followers' MAPPO/MHA-MAPPO "
-              "trainers are not written yet", file=sys.stderr)
-        return 2
     import torch
 
     torch.set_num_threads(1)  # deterministic under the seed; on 2 cores the engine is the bottleneck anyway
-    overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight,
-                 "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight}
-    cfg = GPPOConfig(n_dynamic_obstacles=args.obstacles, n_envs=args.envs, total_steps=args.steps, seed=args.seed,
-                     reward_overrides=overrides)
-    trainer = GPPOTrainer(cfg)
-    trainer.train(progress=True, checkpoint=args.out)
-    print(f"saved {args.out} (+ .json sidecar, .history.json)")
+    if args.resume and args.init:
+        print("usv-formation: error: --resume and --init exclude each other", file=sys.stderr)
+        return 2
+    if args.who == "leader":
+        from .learn.gppo import GPPOConfig, GPPOTrainer
+
+        overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight,
+                     "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight}
+        cfg = GPPOConfig(n_dynamic_obstacles=args.obstacles, n_envs=args.envs or 128, total_steps=args.steps, seed=args.seed,
+                         reward_overrides=overrides, actor_lr=args.lr, critic_lr=args.lr)
+        trainer = GPPOTrainer(cfg)
+        out = args.out or "out/gppo_leader.pt"
+    else:
+        from .learn.mappo import MAPPOConfig, MAPPOTrainer
+
+        cfg = MAPPOConfig(n_followers=args.followers, critic="mha" if args.algorithm == "mha_mappo" else "concat",
+                          leader=args.leader, leader_model=args.leader_model or "", n_dynamic_obstacles=args.obstacles,
+                          n_envs=args.envs or 64, total_steps=args.steps, seed=args.seed, actor_lr=args.lr,
+                          critic_lr=args.lr, pretrain_iterations=args.pretrain, entropy_coef=args.entropy)
+        trainer = MAPPOTrainer(cfg)
+        out = args.out or f"out/{args.algorithm}_{args.followers}_followers.pt"
+    if args.resume:
+        trainer.resume(args.resume)
+    elif args.init:
+        state = torch.load(args.init, map_location="cpu", weights_only=True)
+        if args.who == "followers":  # the actor is shared and independent of the number of followers
+            trainer.model.actor.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("actor.")})
+            trainer.cfg.pretrain_iterations = 0
+        else:
+            trainer.model.load_state_dict(state)
+    tb = args.tensorboard or str(Path(out).with_suffix("")) + "_tb"
+    trainer.train(progress=True, checkpoint=out, tensorboard=tb)
+    print(f"saved {out} (+ .json sidecar, .history.json, .train_state.pt); TensorBoard: tensorboard --logdir {tb}")
     return 0
 
 
@@ -136,13 +156,23 @@ def main(argv=None) -> int:
     t.add_argument("who", choices=["leader", "followers"])
     t.add_argument("--obstacles", type=int, default=10, help="dynamic obstacles per arena (1..10)")
     t.add_argument("--steps", type=int, default=4_000_000, help="environment steps")
-    t.add_argument("--envs", type=int, default=128)
+    t.add_argument("--envs", type=int, default=None, help="parallel environments (default 128 leader, 64 followers)")
+    t.add_argument("--followers", type=int, default=6, help="followers: number of followers (2..12)")
+    t.add_argument("--algorithm", choices=["mha_mappo", "mappo"], default="mha_mappo", help="followers: the critic")
+    t.add_argument("--leader", choices=["gppo", "los"], default="gppo", help="followers: who drives the virtual leader")
+    t.add_argument("--leader-model", default=None, help="followers: G-PPO leader model (default: the shipped one)")
+    t.add_argument("--pretrain", type=int, default=4, help="followers: DAgger iterations imitating F-ORCA first (0: none)")
+    t.add_argument("--entropy", type=float, default=0.0, help="followers: entropy bonus (eq. 15's alpha)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--safety-form", choices=["paper", "shaped"], default="shaped")
     t.add_argument("--safety-weight", type=float, default=0.01)
     t.add_argument("--distance-weight", type=float, default=1.0)
     t.add_argument("--yaw-weight", type=float, default=0.2)
-    t.add_argument("--out", default="out/gppo_leader.pt")
+    t.add_argument("--lr", type=float, default=3e-4, help="actor and critic learning rate (Table 1: 3e-4)")
+    t.add_argument("--init", default=None, help="start from this model's weights (fine-tuning)")
+    t.add_argument("--resume", default=None, help="continue a run from its checkpoint (needs its .train_state.pt)")
+    t.add_argument("--tensorboard", default=None, help="TensorBoard log directory (default: next to --out)")
+    t.add_argument("--out", default=None, help="checkpoint path (default out/<algorithm>...pt)")
     t.set_defaults(func=_cmd_train)
     ev = sub.add_parser("evaluate", help="success rate, navigation time, reward, collisions on fresh seeds")
     ev.add_argument("--policy", choices=["gppo", "los"], required=True)

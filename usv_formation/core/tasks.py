@@ -72,6 +72,22 @@ def _body(vec: np.ndarray, psi: np.ndarray) -> np.ndarray:
     return np.stack([c * vec[..., 0] + s * vec[..., 1], -s * vec[..., 0] + c * vec[..., 1]], axis=-1)
 
 
+def _own_state(w: World, sl) -> np.ndarray:
+    nu = w.vessels.nu[:, sl]
+    return np.stack([nu[..., 0] / 5.0, nu[..., 1] / 5.0, nu[..., 2], w.vessels.rudder[:, sl] / w.vp.rudder_max], axis=-1)
+
+
+def leader_observation(w: World, goal_scale: float = 250.0) -> np.ndarray:
+    """The leader's 31 features (layout in the module docstring) for every environment of ``w``;
+    the same in the leader task and when a trained leader drives the formation task."""
+    eta = w.vessels.eta[:, 0]
+    d = w.goal - eta[:, :2]
+    bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - eta[:, 2])
+    feats = [w.obs["leader_scan"] / MAX_RANGE, (w.obs["leader_goal_distance"] / goal_scale)[:, None],
+             np.sin(bearing)[:, None], np.cos(bearing)[:, None], _own_state(w, 0)]
+    return np.concatenate(feats, axis=-1).astype(np.float32)
+
+
 class _Task:
     world: World
 
@@ -91,10 +107,7 @@ class _Task:
         return self.world.max_speed
 
     def _own_state(self, sl) -> np.ndarray:
-        w = self.world
-        nu = w.vessels.nu[:, sl]
-        return np.stack([nu[..., 0] / 5.0, nu[..., 1] / 5.0, nu[..., 2],
-                         w.vessels.rudder[:, sl] / w.vp.rudder_max], axis=-1)
+        return _own_state(self.world, sl)
 
 
 class LeaderTask(_Task):
@@ -112,14 +125,7 @@ class LeaderTask(_Task):
         self.lengths = np.zeros(n_envs, dtype=np.int64)
 
     def observe(self) -> np.ndarray:
-        w = self.world
-        eta = w.vessels.eta[:, 0]
-        d = w.goal - eta[:, :2]
-        bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - eta[:, 2])
-        feats = [w.obs["leader_scan"] / MAX_RANGE,
-                 (w.obs["leader_goal_distance"] / self.goal_scale)[:, None],
-                 np.sin(bearing)[:, None], np.cos(bearing)[:, None], self._own_state(0)]
-        return np.concatenate(feats, axis=-1).astype(np.float32)
+        return leader_observation(self.world, self.goal_scale)
 
     def reset(self, seeds=None, env_mask=None) -> np.ndarray:
         self.world.reset(env_mask=env_mask, seeds=seeds)

@@ -10,31 +10,11 @@ import json
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ..core.controllers import LOSLeader
 from ..core.gym_env import unit_to_command
 from ..core.tasks import LEADER_OBS, LeaderTask
-from .networks import GRUActorCritic
-
-
-class GPPOLeaderPolicy:
-    """A trained G-PPO leader acting deterministically (the Gaussian's mean), batched."""
-
-    def __init__(self, path: str | Path, n_envs: int):
-        path = Path(path)
-        meta = json.loads(path.with_suffix(".json").read_text())
-        self.model = GRUActorCritic(LEADER_OBS, 2, int(meta.get("hidden", 128)))
-        self.model.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
-        self.model.eval()
-        self.state = self.model.initial_state(n_envs)
-        self.start = torch.ones(n_envs)
-
-    @torch.no_grad()
-    def __call__(self, task: LeaderTask, obs: np.ndarray) -> np.ndarray:
-        a, self.state = self.model.act_deterministic(torch.as_tensor(obs), self.state, self.start)
-        self.start = torch.zeros_like(self.start)
-        return unit_to_command(a.numpy(), task.rudder_limit, task.speed_limit)
+from .policies import GPPOLeaderPolicy  # noqa: F401  (re-exported: it used to live here)
 
 
 def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 10, episodes: int = 500,
@@ -73,3 +53,64 @@ def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 1
             "timeout_rate": float((done & ~success & ~collision).mean()),
             "navigation_time_s": float(np.nanmean(np.where(success, t_end, np.nan))) if success.any() else None,
             "average_reward": float(ret.mean())}
+
+
+FOLLOWER_POLICIES = ("mha_mappo", "mappo", "forca")
+
+
+def evaluate_followers(policy: str, *, model: str | None = None, n_followers: int = 6, obstacles: int = 10,
+                       episodes: int = 500, seed: int = 10_000, leader: str = "gppo", leader_model: str | None = None,
+                       layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena") -> dict:
+    """Run ``episodes`` formation episodes (episode k on seed + k) with the followers driven by
+    ``policy`` ('mha_mappo' / 'mappo' with ``model``, or 'forca') behind the ``leader``
+    ('gppo': the shipped or given G-PPO model; 'los'). Success: the leader at its goal and every
+    follower within d_e^2 of its place, with no collision (docs/environments.md)."""
+    from types import SimpleNamespace
+
+    from .mappo import make_formation_task
+    from .policies import FollowerPolicy
+
+    if policy not in FOLLOWER_POLICIES:
+        raise ValueError(f"policy {policy!r} is unknown; allowed: {list(FOLLOWER_POLICIES)}")
+    cfg = SimpleNamespace(reward_overrides={}, scenario=scenario, n_dynamic_obstacles=obstacles, layout=layout,
+                          n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "")
+    task = make_formation_task(cfg, episodes, seed, auto_reset=False)
+    obs = task.reset(seeds=seed + np.arange(episodes))
+    if policy == "forca":
+        from ..core.controllers import FORCAFollowers
+
+        forca = FORCAFollowers(task.world)
+        act = lambda task, obs: forca()  # noqa: E731
+    else:
+        if not model:
+            raise ValueError(f"policy {policy!r} needs --model PATH (a .pt with its .json sidecar)")
+        act = FollowerPolicy(model, episodes, n_followers)
+    done = np.zeros(episodes, dtype=bool)
+    success = np.zeros(episodes, dtype=bool)
+    collision = np.zeros(episodes, dtype=bool)
+    follower_collision = np.zeros(episodes, dtype=bool)
+    ret = np.zeros(episodes)
+    t_end = np.full(episodes, np.nan)
+    err_sum = np.zeros(episodes)
+    n_live = np.zeros(episodes)
+    max_steps = int(np.ceil(task.world.scenario.duration / task.world.dt)) + 1
+    for _ in range(max_steps):
+        obs, rew, term, trunc, info = task.step(act(task, obs))
+        live = ~done
+        ret[live] += rew[live].mean(axis=-1)
+        err_sum[live] += info["formation_error"][live] if np.ndim(info["formation_error"]) == 1 else info["formation_error"][live].mean(axis=-1)
+        n_live[live] += 1
+        new = (term | trunc) & live
+        success |= new & info["success"]
+        collision |= new & info["collision"]
+        follower_collision |= new & info["follower_collision"].any(axis=-1)
+        t_end[new] = task.world.t[new]
+        done |= new
+        if done.all():
+            break
+    return {"policy": policy, "model": model, "n_followers": n_followers, "leader": leader, "obstacles": obstacles,
+            "episodes": episodes, "seed": seed, "success_rate": float(success.mean()),
+            "collision_rate": float(collision.mean()), "follower_collision_rate": float(follower_collision.mean()),
+            "timeout_rate": float((done & ~success & ~collision).mean()),
+            "navigation_time_s": float(np.nanmean(np.where(success, t_end, np.nan))) if success.any() else None,
+            "average_reward": float(ret.mean()), "mean_formation_error_m": float(np.mean(err_sum / np.maximum(n_live, 1)))}

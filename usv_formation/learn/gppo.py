@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -26,6 +25,8 @@ from ..core.gym_env import unit_to_command
 from ..core.rewards import load_reward_params
 from ..core.tasks import LEADER_OBS, LeaderTask
 from .networks import GRUActorCritic
+from .ppo_losses import clipped_surrogate
+from .training import load_training_state, save_training_state, train_loop
 
 
 @dataclass
@@ -81,6 +82,7 @@ class GPPOTrainer:
         self.start = torch.ones(cfg.n_envs)
         self.steps = 0
         self.episodes: list[dict] = []
+        self.history: list[dict] = []
 
     # ------------------------------------------------------------------ rollout
     @torch.no_grad()
@@ -149,7 +151,7 @@ class GPPOTrainer:
                 adv = data["adv"][:, mb]
                 adv = (adv - adv.mean()) / (adv.std() + 1e-8)
                 ratio = (logp - data["logp"][:, mb]).exp()  # eq. 7
-                policy_loss = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()  # eq. 6
+                policy_loss = clipped_surrogate(ratio, adv, cfg.clip)  # eq. 6
                 value_loss = 0.5 * (val - data["ret"][:, mb]).pow(2).mean()
                 loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * ent.mean()
                 self.opt.zero_grad()
@@ -171,27 +173,24 @@ class GPPOTrainer:
                 "return": float(np.mean([e["return"] for e in ep])),
                 "time": float(np.mean([e["time"] for e in ep if e["success"]] or [math.nan]))}
 
-    def train(self, progress=True, checkpoint: str | Path | None = None, checkpoint_every: int = 20) -> list[dict]:
-        """Train to ``total_steps``; with ``checkpoint`` the model, its sidecar and the history
-        are saved every ``checkpoint_every`` updates and at the end (a crash loses little)."""
-        from tqdm import tqdm
+    def train(self, progress=True, checkpoint: str | Path | None = None, checkpoint_every: int = 20,
+              tensorboard: str | Path | None = None) -> list[dict]:
+        """Train to ``total_steps``; with ``checkpoint`` the model, its sidecar, the optimiser
+        state (for ``resume``) and the history are saved every ``checkpoint_every`` updates and
+        at the end (a crash loses little). ``tensorboard`` is a log directory for the curves."""
+        return train_loop(self, "G-PPO", progress, checkpoint, checkpoint_every, tensorboard)
 
-        history = []
-        t0 = time.time()
-        bar = tqdm(total=self.cfg.total_steps, unit="step", disable=not progress, smoothing=0.1)
-        while self.steps < self.cfg.total_steps:
-            buf = self.collect()
-            stats = self.update(buf)
-            rec = self.recent()
-            row = {"steps": self.steps, "wall_s": time.time() - t0, **rec, **stats}
-            history.append(row)
-            bar.update(self.cfg.rollout_steps * self.cfg.n_envs)
-            bar.set_postfix(ep=rec["episodes"], success=f"{rec['success_rate']:.2f}", ret=f"{rec['return']:.0f}")
-            if checkpoint and (len(history) % checkpoint_every == 0 or self.steps >= self.cfg.total_steps):
-                self.save(checkpoint, {"train_wall_s": time.time() - t0, "training_success_rate_last_200": rec["success_rate"]})
-                Path(checkpoint).with_suffix(".history.json").write_text(json.dumps(history, default=float))
-        bar.close()
-        return history
+    def load_weights(self, path: str | Path) -> None:
+        """Start from a trained model's weights (fine-tuning); optimiser and counters start fresh."""
+        self.model.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+
+    def resume(self, path: str | Path) -> None:
+        """Continue a run saved by ``train(checkpoint=path)``: weights, optimiser, step count,
+        history. The environments start fresh episodes (seeded by the step count)."""
+        load_training_state(self, path)
+        self.obs = torch.as_tensor(self.task.reset(seeds=self.cfg.seed * 1_000_003 + self.steps + np.arange(self.cfg.n_envs)))
+        self.state = self.model.initial_state(self.cfg.n_envs)
+        self.start = torch.ones(self.cfg.n_envs)
 
     def save(self, path: str | Path, extra: dict | None = None) -> None:
         path = Path(path)
@@ -201,3 +200,4 @@ class GPPOTrainer:
                    "action": "normalised [-1,1]^2 -> rudder +-20 deg, speed [0,5] m/s (gym_env.unit_to_command)",
                    "hidden": self.cfg.hidden, "config": asdict(self.cfg), "steps": self.steps, **(extra or {})}
         path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2))
+        save_training_state(self, path)

@@ -1,0 +1,215 @@
+"""The learning code: loss terms against hand-worked values, the critics' structure
+(attention over the others only, permutation equivariance), determinism under a seed,
+resuming, imitation of F-ORCA, and the trained leader driving a formation."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from usv_formation.core.tasks import FOLLOWER_OBS  # noqa: E402
+from usv_formation.learn.imitation import command_to_unit  # noqa: E402
+from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer  # noqa: E402
+from usv_formation.learn.networks import AttentionCritic, ConcatCritic, make_critic  # noqa: E402
+from usv_formation.learn.policies import FollowerPolicy, GPPOLeaderController, shipped_model  # noqa: E402
+from usv_formation.learn.ppo_losses import clipped_surrogate, clipped_value_loss  # noqa: E402
+
+
+def small_cfg(**kw) -> MAPPOConfig:
+    base = dict(n_followers=3, n_envs=4, rollout_steps=16, seq_len=8, minibatches=2, epochs=1,
+                n_dynamic_obstacles=2, pretrain_iterations=0, leader="los")
+    base.update(kw)
+    return MAPPOConfig(**base)
+
+
+def test_clipped_surrogate_hand_values():
+    # ratio 1.5 with A = +1 is clipped to 1.2; ratio 0.5 with A = -1 is clipped to 0.8 (min picks -0.8)
+    ratio = torch.tensor([1.5, 0.5, 1.1])
+    adv = torch.tensor([1.0, -1.0, 2.0])
+    expected = -(1.2 + -0.8 + 2.2) / 3
+    assert clipped_surrogate(ratio, adv, 0.2).item() == pytest.approx(expected)
+
+
+def test_clipped_value_loss_hand_values():
+    # eq. 13: V = 2, V_old = 1, y = 3, eps 0.2: unclipped (2-3)^2 = 1, clipped (1.2-3)^2 = 3.24 -> 3.24
+    # V = 0.9, V_old = 1, y = 0: unclipped 0.81, clipped V stays 0.9 (within eps) -> 0.81
+    loss = clipped_value_loss(torch.tensor([2.0, 0.9]), torch.tensor([1.0, 1.0]), torch.tensor([3.0, 0.0]), 0.2)
+    assert loss.item() == pytest.approx((3.24 + 0.81) / 2)
+
+
+def test_attention_critic_attends_over_the_others_only():
+    torch.manual_seed(0)
+    c = AttentionCritic(FOLLOWER_OBS, 4)
+    obs = torch.randn(5, 4, FOLLOWER_OBS)
+    c(obs)
+    w = c.last_weights  # (B, N, N), averaged over the 4 heads
+    assert w.shape == (5, 4, 4)
+    assert torch.allclose(torch.diagonal(w, dim1=1, dim2=2), torch.zeros(5, 4))
+    assert torch.allclose(w.sum(-1), torch.ones(5, 4), atol=1e-6)
+
+
+def test_critics_are_permutation_equivariant():
+    torch.manual_seed(1)
+    obs = torch.randn(3, 4, FOLLOWER_OBS)
+    perm = torch.tensor([2, 0, 3, 1])
+    mha = AttentionCritic(FOLLOWER_OBS, 4)
+    assert torch.allclose(mha(obs)[:, perm], mha(obs[:, perm]), atol=1e-5)
+    # the concatenation critic sees the joint observation in slot order: not equivariant,
+    # but each follower's value still depends on the others' observations
+    cc = ConcatCritic(FOLLOWER_OBS, 4)
+    other = obs.clone()
+    other[:, 3] += 1.0
+    assert not torch.allclose(cc(obs)[:, 0], cc(other)[:, 0])
+
+
+def test_make_critic_rejects_unknown_kind():
+    with pytest.raises(ValueError, match="allowed"):
+        make_critic("transformer", FOLLOWER_OBS, 3)
+    with pytest.raises(ValueError, match="at least 2"):
+        AttentionCritic(FOLLOWER_OBS, 1)
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="critic"):
+        small_cfg(critic="gnn").validate()
+    with pytest.raises(ValueError, match="n_followers"):
+        small_cfg(n_followers=1).validate()
+
+
+def test_command_to_unit_inverts_unit_to_command():
+    from usv_formation.core.gym_env import unit_to_command
+
+    a = np.array([[0.3, -0.4], [-1.0, 1.0]])
+    assert np.allclose(command_to_unit(unit_to_command(a, 0.349, 5.0), 0.349, 5.0), a)
+
+
+@pytest.mark.parametrize("critic", ["mha", "concat"])
+def test_mappo_update_is_deterministic_under_a_seed(critic):
+    torch.set_num_threads(1)
+    weights = []
+    for _ in range(2):
+        tr = MAPPOTrainer(small_cfg(critic=critic, seed=3))
+        stats = tr.update(tr.collect())
+        assert all(np.isfinite(v) for v in stats.values())
+        weights.append(torch.cat([p.detach().flatten() for p in tr.model.parameters()]))
+    assert torch.equal(weights[0], weights[1])
+    fresh = MAPPOTrainer(small_cfg(critic=critic, seed=3))
+    assert not torch.equal(weights[0], torch.cat([p.detach().flatten() for p in fresh.model.parameters()]))
+
+
+def test_mappo_buffer_shapes_and_returns():
+    tr = MAPPOTrainer(small_cfg())
+    buf = tr.collect()
+    T, E, N = 16, 4, 3
+    assert buf["obs"].shape == (T, E, N, FOLLOWER_OBS)
+    assert buf["h"].shape == (T, E, N, 128)
+    # GAE with lambda: the return of the last step is r + gamma V(s') unless the episode ended
+    assert torch.allclose(buf["ret"], buf["adv"] + buf["val"])
+    assert tr.steps == T * E
+
+
+def test_resume_continues_steps_and_optimiser(tmp_path):
+    torch.set_num_threads(1)
+    cfg = small_cfg(total_steps=64)
+    tr = MAPPOTrainer(cfg)
+    tr.train(progress=False, checkpoint=tmp_path / "m.pt", checkpoint_every=1)
+    assert (tmp_path / "m.train_state.pt").exists()
+    side = json.loads((tmp_path / "m.json").read_text())
+    assert side["algorithm"] == "MHA-MAPPO" and side["steps"] == 64
+    tr2 = MAPPOTrainer(small_cfg(total_steps=128))
+    tr2.resume(tmp_path / "m.pt")
+    assert tr2.steps == 64 and len(tr2.history) == 1
+    assert tr2.opt.state_dict()["state"]  # Adam moments came back
+    hist = tr2.train(progress=False, checkpoint=tmp_path / "m.pt", checkpoint_every=1)
+    assert [h["steps"] for h in hist] == [64, 128]
+
+
+def test_resume_without_state_is_a_clear_error(tmp_path):
+    tr = MAPPOTrainer(small_cfg())
+    torch.save(tr.model.state_dict(), tmp_path / "w.pt")
+    with pytest.raises(FileNotFoundError, match="train_state"):
+        tr.resume(tmp_path / "w.pt")
+
+
+def _imitation_error(tr, steps=32) -> float:
+    """Mean squared distance of the actor's mean to F-ORCA's command along an F-ORCA rollout."""
+    from usv_formation.core.controllers import FORCAFollowers
+
+    task, E, N = tr.task, tr.cfg.n_envs, tr.N
+    forca = FORCAFollowers(task.world)
+    obs = task.reset(seeds=500 + np.arange(E))
+    h, start, err = tr.model.actor.initial_state(E * N), torch.ones(E * N), []
+    for _ in range(steps):
+        label = command_to_unit(forca(), task.rudder_limit, task.speed_limit)
+        with torch.no_grad():
+            a, h = tr.model.actor.act_deterministic(torch.as_tensor(obs).view(E * N, -1), h, start)
+        err.append(np.mean((a.numpy().reshape(E, N, 2) - label) ** 2))
+        obs, _, term, trunc, _ = task.step(forca())
+        start = torch.as_tensor(np.repeat(term | trunc, N).astype(np.float32))
+    return float(np.mean(err))
+
+
+def test_dagger_fits_forca():
+    torch.set_num_threads(1)
+    from usv_formation.learn.imitation import dagger_forca
+
+    tr = MAPPOTrainer(small_cfg(n_envs=8))
+    before = _imitation_error(tr)
+    losses = dagger_forca(tr, iterations=3, steps_per_iteration=64, epochs=25, progress=False)
+    after = _imitation_error(tr)
+    assert len(losses) == 3 and all(np.isfinite(losses))
+    assert after < 0.5 * before, (before, after)
+
+
+def test_follower_policy_resets_memory_per_environment(tmp_path):
+    tr = MAPPOTrainer(small_cfg())
+    tr.save(tmp_path / "m.pt")
+    pol = FollowerPolicy(tmp_path / "m.pt", n_envs=2)
+    obs = np.random.default_rng(0).normal(size=(2, 3, FOLLOWER_OBS)).astype(np.float32)
+    first = pol.act_unit(obs)
+    second = pol.act_unit(obs)  # memory now non-zero
+    pol.reset(np.array([True, False]))
+    third = pol.act_unit(obs)
+    assert np.allclose(third[0], first[0], atol=1e-6)  # env 0 starts over: same as its first step
+    assert not np.allclose(second, first)
+
+
+class _Recorder:
+    """Wraps a leader controller and keeps what it commanded and whether it had arrived."""
+
+    def __init__(self, inner):
+        self.inner, self.log = inner, []
+
+    def __call__(self, world=None):
+        cmd = self.inner(world)
+        self.log.append((cmd.copy(), self.inner.arrived.copy()))
+        return cmd
+
+    def reset(self, env_mask=None):
+        self.inner.reset(env_mask)
+
+
+def test_trained_leader_drives_the_formation_task_and_holds_at_its_goal():
+    from usv_formation.core.controllers import FORCAFollowers
+    from usv_formation.learn.mappo import make_formation_task
+
+    assert shipped_model("gppo_leader.pt").exists()
+    task = make_formation_task(small_cfg(leader="gppo", n_dynamic_obstacles=1), 4, seed=11, auto_reset=False)
+    assert isinstance(task.leader, GPPOLeaderController)
+    task.leader = rec = _Recorder(task.leader)
+    task.reset(seeds=11 + np.arange(4))
+    forca = FORCAFollowers(task.world)
+    for _ in range(300):
+        task.step(forca())
+    cmds = np.stack([c for c, _ in rec.log])
+    arrived = np.stack([a for _, a in rec.log])
+    assert np.all(cmds[..., 1] <= task.world.scenario.cruise_speed + 1e-9)  # 4 m/s, not the 5 m/s top speed
+    assert cmds[..., 1].max() > 3.5  # and it does use it
+    assert arrived[-1].sum() >= 3  # the shipped leader reaches its goal past one obstacle
+    assert np.all(cmds[arrived] == 0.0)  # then holds there
+    speed_after = np.array([task.world.vessels.nu[e, 0, 0] for e in np.flatnonzero(arrived[-1])])
+    assert np.all(np.abs(speed_after) < 0.5)

@@ -1,0 +1,97 @@
+"""Warm start of the followers' actor by imitation of F-ORCA (DAgger), before MAPPO.
+
+Why: on this 2-core machine reinforcement learning from a random policy spends most of its
+budget in episodes that end in a collision within seconds (measured: all of the first 60
+episodes with 6 random followers). F-ORCA (eqs. 19-20) already keeps a formation on open
+water, so the actor starts from its behaviour and MAPPO / MHA-MAPPO learn from there what
+F-ORCA cannot do (yield to crossing ships and re-form, hold the formation at the goal). The
+critic is not pre-trained, so MHA-MAPPO and MAPPO start from the same actor and differ only
+in their critic. ``pretrain=0`` trains from scratch.
+
+DAgger (Ross et al., 2011): iteration k rolls out a mixture that follows F-ORCA with
+probability beta_k = 0.5^k (per environment and step) and the current actor otherwise, labels
+every visited observation with F-ORCA's command, and fits the actor's Gaussian mean to all
+labels so far (mean squared error in the normalised action space, through the GRU on chunks
+of ``seq_len`` steps).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..core.controllers import FORCAFollowers
+from ..core.gym_env import unit_to_command
+
+
+def command_to_unit(cmd: np.ndarray, rudder_limit: float, speed_limit: float) -> np.ndarray:
+    """Inverse of ``unit_to_command``: [rudder rad, speed m/s] -> [-1, 1]^2."""
+    cmd = np.asarray(cmd, dtype=float)
+    return np.clip(np.stack([cmd[..., 0] / rudder_limit, 2.0 * cmd[..., 1] / speed_limit - 1.0], axis=-1), -1.0, 1.0)
+
+
+def dagger_forca(trainer, iterations: int = 4, steps_per_iteration: int = 256, epochs: int = 8,
+                 lr: float = 1e-3, progress: bool = True) -> list[float]:
+    """Fit ``trainer.model.actor`` to F-ORCA on ``trainer.task``; returns the final MSE per iteration."""
+    from tqdm import tqdm
+
+    task, actor, N, E = trainer.task, trainer.model.actor, trainer.N, trainer.cfg.n_envs
+    L = trainer.cfg.seq_len
+    forca = FORCAFollowers(task.world)
+    opt = torch.optim.Adam(actor.parameters(), lr=lr)
+    rng = np.random.default_rng(trainer.cfg.seed + 7)
+    data_obs, data_lab, data_start = [], [], []
+    losses = []
+    obs = task.reset()
+    h = actor.initial_state(E * N)
+    start = torch.ones(E)
+    bar = tqdm(total=iterations * steps_per_iteration, unit="step", desc="DAgger from F-ORCA", disable=not progress)
+    for k in range(iterations):
+        beta = 0.5**k
+        ob, lab, st = [], [], []
+        for _ in range(steps_per_iteration):
+            label_cmd = forca()
+            label = command_to_unit(label_cmd, task.rudder_limit, task.speed_limit).astype(np.float32)
+            with torch.no_grad():
+                a, h = actor.act_deterministic(torch.as_tensor(obs).view(E * N, -1), h, start.repeat_interleave(N))
+            own = unit_to_command(a.numpy().reshape(E, N, 2), task.rudder_limit, task.speed_limit)
+            follow = rng.random(E) < beta
+            cmd = np.where(follow[:, None, None], label_cmd, own)
+            ob.append(obs)
+            lab.append(label)
+            st.append(start.numpy().copy())
+            obs, _, term, trunc, _ = task.step(cmd)
+            start = torch.as_tensor((term | trunc).astype(np.float32))
+            bar.update(1)
+        data_obs.append(np.stack(ob))
+        data_lab.append(np.stack(lab))
+        data_start.append(np.stack(st))
+        O = torch.as_tensor(np.concatenate(data_obs))  # (T, E, N, D)
+        Y = torch.as_tensor(np.concatenate(data_lab))
+        S = torch.as_tensor(np.concatenate(data_start))
+        T = (O.shape[0] // L) * L
+        # chunks of L steps: (L, n_chunks * E * N, ...), memory starts at zero at each chunk
+        O = O[:T].reshape(T // L, L, E * N, -1).transpose(0, 1).reshape(L, -1, O.shape[-1])
+        Y = Y[:T].reshape(T // L, L, E * N, 2).transpose(0, 1).reshape(L, -1, 2)
+        S = S[:T].repeat_interleave(N, dim=1).reshape(T // L, L, E * N).transpose(0, 1).reshape(L, -1)
+        S[0] = 1.0
+        n = O.shape[1]
+        for _ in range(epochs):
+            for mb in torch.randperm(n).chunk(max(1, n // 512)):
+                hh = actor.initial_state(mb.numel())
+                loss = 0.0
+                for t in range(L):
+                    dist, hh = actor.step(O[t, mb], hh, S[t, mb])
+                    loss = loss + (dist.mean - Y[t, mb]).pow(2).mean()
+                loss = loss / L
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
+                opt.step()
+        losses.append(float(loss.item()))
+        bar.set_postfix(mse=f"{losses[-1]:.4f}", beta=f"{beta:.2f}")
+    bar.close()
+    trainer.obs = torch.as_tensor(task.reset())
+    trainer.h = actor.initial_state(E * N)
+    trainer.start = torch.ones(E)
+    return losses

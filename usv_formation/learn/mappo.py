@@ -1,0 +1,254 @@
+"""MAPPO and MHA-MAPPO for the followers (paper Section 3.2.2).
+
+One actor, a GRU (hidden 128) shared by all followers, acts on each follower's own 36
+observations (decentralised execution). The critic is centralised during training: it
+sees every follower's observation and gives one state value per follower, either from the
+concatenation of all observations (``critic="concat"``: MAPPO, Yu et al. 2021, the ablation)
+or by multi-head attention over the other followers' embeddings (``critic="mha"``: eqs. 8-12,
+4 heads). The value loss is clipped (eq. 13), the policy loss is PPO's clipped surrogate
+per follower with an entropy bonus (eq. 15). Eq. 14's soft target belongs to the Q-critic
+of Iqbal and Sha; with a state-value critic the targets are GAE returns.
+
+The virtual leader is driven by the trained G-PPO leader (``leader="gppo"``, the shipped
+model by default) or by LOS guidance (``leader="los"``), on the same batched engine.
+An episode ends for all followers together (success, any collision, or time out).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..core.gym_env import unit_to_command
+from ..core.rewards import load_reward_params
+from ..core.tasks import FOLLOWER_OBS, FormationTask
+from .networks import GaussianGRUActor, make_critic
+from .policies import GPPOLeaderController, shipped_model
+from .ppo_losses import clipped_surrogate, clipped_value_loss
+from .training import load_training_state, save_training_state, train_loop
+
+
+@dataclass
+class MAPPOConfig:
+    n_followers: int = 6
+    layout: str = "ring"
+    spacing: float = 20.0
+    critic: str = "mha"  # "mha" (MHA-MAPPO) or "concat" (MAPPO)
+    heads: int = 4  # Table 1
+    leader: str = "gppo"  # "gppo" (trained leader) or "los"
+    leader_model: str = ""  # empty: the shipped gppo_leader.pt
+    scenario: str = "random_arena"
+    n_dynamic_obstacles: int = 10
+    n_envs: int = 64
+    rollout_steps: int = 64
+    seq_len: int = 16
+    epochs: int = 4
+    minibatches: int = 4
+    actor_lr: float = 3e-4  # Table 1
+    critic_lr: float = 3e-4  # Table 1
+    gamma: float = 0.95  # Table 1
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    value_clip: float = 0.2  # eq. 13's epsilon (on scaled returns)
+    entropy_coef: float = 0.0  # eq. 15's alpha
+    max_grad_norm: float = 0.5
+    hidden: int = 128  # Table 1
+    reward_scale: float = 0.01
+    total_steps: int = 1_000_000  # environment steps (each moves every follower once)
+    seed: int = 0
+    reward_overrides: dict = field(default_factory=dict)
+    pretrain_iterations: int = 4  # DAgger iterations imitating F-ORCA before MAPPO (0: from scratch)
+    pretrain_steps: int = 128  # environment steps per DAgger iteration
+    init_log_std: float = -1.0  # exploration noise of the actor at the start of MAPPO
+
+    def validate(self) -> None:
+        if self.rollout_steps % self.seq_len:
+            raise ValueError(f"rollout_steps ({self.rollout_steps}) must be a multiple of seq_len ({self.seq_len})")
+        n_seq = self.n_envs * self.rollout_steps // self.seq_len
+        if n_seq % self.minibatches:
+            raise ValueError(f"minibatches ({self.minibatches}) must divide the {n_seq} sequences per rollout")
+        if not 1 <= self.n_dynamic_obstacles <= 10:
+            raise ValueError(f"n_dynamic_obstacles must be in 1..10, got {self.n_dynamic_obstacles}")
+        if self.critic not in ("mha", "concat"):
+            raise ValueError(f"critic must be 'mha' or 'concat', got {self.critic!r}")
+        if self.leader not in ("gppo", "los"):
+            raise ValueError(f"leader must be 'gppo' or 'los', got {self.leader!r}")
+        if self.n_followers < 2:
+            raise ValueError(f"n_followers must be >= 2 (a centralised critic over one follower is PPO), got {self.n_followers}")
+
+    @property
+    def algorithm(self) -> str:
+        return "MHA-MAPPO" if self.critic == "mha" else "MAPPO"
+
+
+def formation_overrides(cfg) -> dict:
+    return {"n_dynamic_obstacles": cfg.n_dynamic_obstacles,
+            "formation": {"layout": cfg.layout, "n_followers": cfg.n_followers, "spacing": cfg.spacing}}
+
+
+def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True) -> FormationTask:
+    _, fp = load_reward_params()
+    fp = replace(fp, **cfg.reward_overrides)
+    task = FormationTask(cfg.scenario, n_envs, seed=seed, reward_params=fp, auto_reset=auto_reset,
+                         overrides=formation_overrides(cfg))
+    if cfg.leader == "gppo":
+        task.leader = GPPOLeaderController(cfg.leader_model or shipped_model("gppo_leader.pt"), task.world)
+    return task
+
+
+class FollowersModel(nn.Module):
+    """Shared actor + centralised critic; the state_dict holds ``actor.*`` and ``critic.*``."""
+
+    def __init__(self, n_agents: int, critic: str, hidden: int = 128, heads: int = 4):
+        super().__init__()
+        self.actor = GaussianGRUActor(FOLLOWER_OBS, 2, hidden)
+        self.critic = make_critic(critic, FOLLOWER_OBS, n_agents, hidden, heads)
+
+
+class MAPPOTrainer:
+    def __init__(self, cfg: MAPPOConfig):
+        cfg.validate()
+        self.cfg = cfg
+        torch.manual_seed(cfg.seed)
+        self.task = make_formation_task(cfg, cfg.n_envs, cfg.seed)
+        self.N = cfg.n_followers
+        self.model = FollowersModel(self.N, cfg.critic, cfg.hidden, cfg.heads)
+        with torch.no_grad():
+            self.model.actor.log_std.fill_(cfg.init_log_std)
+        self.pretrain_losses: list[float] = []
+        self.opt = torch.optim.Adam([{"params": self.model.actor.parameters(), "lr": cfg.actor_lr},
+                                     {"params": self.model.critic.parameters(), "lr": cfg.critic_lr}], eps=1e-5)
+        self.obs = torch.as_tensor(self.task.reset())
+        self.h = self.model.actor.initial_state(cfg.n_envs * self.N)
+        self.start = torch.ones(cfg.n_envs)
+        self.steps = 0
+        self.episodes: list[dict] = []
+        self.history: list[dict] = []
+
+    # ------------------------------------------------------------------ rollout
+    @torch.no_grad()
+    def collect(self):
+        cfg, T, E, N, H = self.cfg, self.cfg.rollout_steps, self.cfg.n_envs, self.N, self.cfg.hidden
+        buf = {"obs": torch.zeros(T, E, N, FOLLOWER_OBS), "act": torch.zeros(T, E, N, 2), "logp": torch.zeros(T, E, N),
+               "val": torch.zeros(T, E, N), "rew": torch.zeros(T, E, N), "done": torch.zeros(T, E),
+               "start": torch.zeros(T, E), "h": torch.zeros(T, E, N, H)}
+        for t in range(T):
+            buf["h"][t] = self.h.view(E, N, H)
+            buf["start"][t] = self.start
+            dist, self.h = self.model.actor.step(self.obs.view(E * N, -1), self.h, self.start.repeat_interleave(N))
+            act = dist.sample()
+            val = self.model.critic(self.obs)
+            cmd = unit_to_command(act.clamp(-1.0, 1.0).numpy().reshape(E, N, 2), self.task.rudder_limit, self.task.speed_limit)
+            obs, rew, term, trunc, info = self.task.step(cmd)
+            done = term | trunc
+            buf["obs"][t], buf["act"][t] = self.obs, act.view(E, N, 2)
+            buf["logp"][t], buf["val"][t] = dist.log_prob(act).sum(-1).view(E, N), val
+            buf["rew"][t] = torch.as_tensor(rew * cfg.reward_scale, dtype=torch.float32)
+            buf["done"][t] = torch.as_tensor(done, dtype=torch.float32)
+            for e in np.flatnonzero(done):
+                self.episodes.append({"success": bool(info["success"][e]), "collision": bool(info["collision"][e]),
+                                      "return": float(np.mean(info["episode_return"][e])),
+                                      "time": float(info["episode_time"][e]), "steps": self.steps + (t + 1) * E})
+            self.obs = torch.as_tensor(obs)
+            self.start = buf["done"][t].clone()
+        last_val = self.model.critic(self.obs)
+        adv = torch.zeros(T, E, N)
+        gae = torch.zeros(E, N)
+        for t in reversed(range(T)):
+            nxt = last_val if t == T - 1 else buf["val"][t + 1]
+            nonterminal = (1.0 - buf["done"][t]).unsqueeze(-1)
+            delta = buf["rew"][t] + cfg.gamma * nxt * nonterminal - buf["val"][t]
+            gae = delta + cfg.gamma * cfg.gae_lambda * nonterminal * gae
+            adv[t] = gae
+        buf["adv"], buf["ret"] = adv, adv + buf["val"]
+        self.steps += T * E
+        return buf
+
+    # ------------------------------------------------------------------ update
+    def update(self, buf) -> dict:
+        cfg = self.cfg
+        T, E, L, N = cfg.rollout_steps, cfg.n_envs, cfg.seq_len, self.N
+        n_chunk = T // L
+
+        def chunks(x):  # (T, E, ...) -> (L, n_chunk * E, ...)
+            x = x.reshape((n_chunk, L, E) + x.shape[2:])
+            return x.transpose(0, 1).reshape((L, n_chunk * E) + x.shape[3:])
+
+        data = {k: chunks(v) for k, v in buf.items()}
+        n_seq = n_chunk * E
+        stats = []
+        for _ in range(cfg.epochs):
+            perm = torch.randperm(n_seq)
+            for mb in perm.chunk(cfg.minibatches):
+                B = mb.numel()
+                h = data["h"][0, mb].reshape(B * N, -1)
+                logps, ents = [], []
+                for t in range(L):
+                    dist, h = self.model.actor.step(data["obs"][t, mb].reshape(B * N, -1), h,
+                                                    data["start"][t, mb].repeat_interleave(N))
+                    logps.append(dist.log_prob(data["act"][t, mb].reshape(B * N, 2)).sum(-1).view(B, N))
+                    ents.append(dist.entropy().sum(-1))
+                logp, ent = torch.stack(logps), torch.stack(ents)
+                val = self.model.critic(data["obs"][:, mb].reshape(L * B, N, -1)).view(L, B, N)
+                adv = data["adv"][:, mb]
+                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                ratio = (logp - data["logp"][:, mb]).exp()
+                policy_loss = clipped_surrogate(ratio, adv, cfg.clip)  # eq. 15
+                value_loss = clipped_value_loss(val, data["val"][:, mb], data["ret"][:, mb], cfg.value_clip)  # eq. 13
+                loss = policy_loss + value_loss - cfg.entropy_coef * ent.mean()
+                self.opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
+                self.opt.step()
+                stats.append((policy_loss.item(), value_loss.item(), ent.mean().item(),
+                              ((ratio - 1).abs() > cfg.clip).float().mean().item()))
+        pl, vl, en, cf = np.mean(stats, axis=0)
+        return {"policy_loss": pl, "value_loss": vl, "entropy": en, "clip_fraction": cf}
+
+    # ------------------------------------------------------------------ loop
+    def recent(self, n: int = 200) -> dict:
+        ep = self.episodes[-n:]
+        if not ep:
+            return {"episodes": 0, "success_rate": float("nan"), "return": float("nan")}
+        return {"episodes": len(self.episodes), "success_rate": float(np.mean([e["success"] for e in ep])),
+                "collision_rate": float(np.mean([e["collision"] for e in ep])),
+                "return": float(np.mean([e["return"] for e in ep])),
+                "time": float(np.mean([e["time"] for e in ep if e["success"]] or [math.nan]))}
+
+    def pretrain(self, progress: bool = True) -> None:
+        """DAgger from F-ORCA (``learn.imitation``), once, before the first MAPPO update."""
+        from .imitation import dagger_forca
+
+        if self.cfg.pretrain_iterations > 0 and self.steps == 0 and not self.pretrain_losses:
+            self.pretrain_losses = dagger_forca(self, self.cfg.pretrain_iterations, self.cfg.pretrain_steps,
+                                                progress=progress)
+
+    def train(self, progress=True, checkpoint: str | Path | None = None, checkpoint_every: int = 20,
+              tensorboard: str | Path | None = None) -> list[dict]:
+        self.pretrain(progress)
+        return train_loop(self, self.cfg.algorithm, progress, checkpoint, checkpoint_every, tensorboard)
+
+    def resume(self, path: str | Path) -> None:
+        load_training_state(self, path)
+        cfg = self.cfg
+        self.obs = torch.as_tensor(self.task.reset(seeds=cfg.seed * 1_000_003 + self.steps + np.arange(cfg.n_envs)))
+        self.h = self.model.actor.initial_state(cfg.n_envs * self.N)
+        self.start = torch.ones(cfg.n_envs)
+
+    def save(self, path: str | Path, extra: dict | None = None) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(self.model.state_dict(), path)
+        sidecar = {"algorithm": self.cfg.algorithm,
+                   "observation": "FormationTask, per follower (36 features, see usv_formation/core/tasks.py)",
+                   "action": "normalised [-1,1]^2 -> rudder +-20 deg, speed [0,5] m/s (gym_env.unit_to_command)",
+                   "hidden": self.cfg.hidden, "config": asdict(self.cfg), "steps": self.steps,
+                   "pretrain_mse": self.pretrain_losses, **(extra or {})}
+        path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2, default=str))
+        save_training_state(self, path)

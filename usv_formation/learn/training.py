@@ -1,0 +1,77 @@
+"""What every trainer here shares: the training loop with its progress bar, TensorBoard
+curves, periodic checkpoints, and saving / resuming the optimiser state.
+
+A trainer provides ``cfg.total_steps``, ``cfg.rollout_steps``, ``cfg.n_envs``, ``steps``,
+``history``, ``episodes``, ``collect()``, ``update(buf)``, ``recent()``, ``save(path, extra)``,
+``model`` and ``opt``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import torch
+
+
+def training_state_path(path: str | Path) -> Path:
+    return Path(path).with_suffix(".train_state.pt")
+
+
+def save_training_state(trainer, path: str | Path) -> None:
+    """Optimiser, counters and torch RNG next to the checkpoint, so ``resume`` continues the run."""
+    torch.save({"optimizer": trainer.opt.state_dict(), "steps": trainer.steps, "history": trainer.history,
+                "episodes": trainer.episodes[-1000:], "torch_rng": torch.get_rng_state()},
+               training_state_path(path))
+
+
+def load_training_state(trainer, path: str | Path) -> None:
+    path = Path(path)
+    state_file = training_state_path(path)
+    if not state_file.exists():
+        raise FileNotFoundError(f"cannot resume from {path}: {state_file} (optimiser state) is missing; "
+                                "use the weights as a starting point instead (--init)")
+    trainer.model.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+    st = torch.load(state_file, map_location="cpu", weights_only=False)
+    trainer.opt.load_state_dict(st["optimizer"])
+    trainer.steps = int(st["steps"])
+    trainer.history = list(st["history"])
+    trainer.episodes = list(st["episodes"])
+    torch.set_rng_state(st["torch_rng"])
+
+
+def train_loop(trainer, name: str, progress: bool, checkpoint, checkpoint_every: int, tensorboard) -> list[dict]:
+    from tqdm import tqdm
+
+    cfg = trainer.cfg
+    writer = None
+    if tensorboard:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(tensorboard))
+    t0 = time.time() - (trainer.history[-1]["wall_s"] if trainer.history else 0.0)
+    bar = tqdm(total=cfg.total_steps, initial=trainer.steps, unit="step", disable=not progress, smoothing=0.1, desc=name)
+    try:
+        while trainer.steps < cfg.total_steps:
+            buf = trainer.collect()
+            stats = trainer.update(buf)
+            rec = trainer.recent()
+            row = {"steps": trainer.steps, "wall_s": time.time() - t0, **rec, **stats}
+            trainer.history.append(row)
+            bar.update(cfg.rollout_steps * cfg.n_envs)
+            bar.set_postfix(ep=rec["episodes"], success=f"{rec['success_rate']:.2f}", ret=f"{rec['return']:.0f}")
+            if writer:
+                for k, v in row.items():
+                    if k != "steps" and isinstance(v, (int, float)) and v == v:
+                        writer.add_scalar(("train/" if k in rec else "loss/") + k, v, trainer.steps)
+            last = trainer.steps >= cfg.total_steps
+            if checkpoint and (len(trainer.history) % checkpoint_every == 0 or last):
+                trainer.save(checkpoint, {"train_wall_s": row["wall_s"],
+                                          "training_success_rate_last_200": rec["success_rate"]})
+                Path(checkpoint).with_suffix(".history.json").write_text(json.dumps(trainer.history, default=float))
+    finally:
+        bar.close()
+        if writer:
+            writer.close()
+    return trainer.history
