@@ -125,3 +125,25 @@ def test_bad_follower_actions_raise():
         env.step({a: np.array([2.0, 0.0]) for a in env.agents})
     with pytest.raises(ValueError, match="missing"):
         env.step({"follower_1": np.zeros(2)})
+
+
+def test_follower_reward_ignores_fellow_usvs_for_the_emergency_distance():
+    """d_m of eqs. 18/21/22 is the distance to obstacles, not to the other followers: a tight
+    ring whose neighbours are inside S_2 still earns the formation reward in open water."""
+    from usv_formation.core.tasks import FormationTask
+
+    overrides = {"n_dynamic_obstacles": 1, "formation": {"layout": "ring", "n_followers": 6, "spacing": 20.0}}
+    task = FormationTask("random_arena", 2, seed=3, overrides=overrides, auto_reset=False)
+    task.reset(seeds=[3, 4])
+    w = task.world
+    # park the single obstacle far away so that nothing but the fellow USVs is near
+    w.circles[:, :, :2] = 1.0e4
+    w.circle_vel[:] = 0.0
+    w.sense()
+    assert np.all(w.obs["follower_obstacle_clearance"] == 60.0)
+    hold = np.zeros((2, 6, 2))
+    _, rew, _, _, info = task.step(hold)
+    close = w.obs["follower_scan"].min(axis=-1) < task.rp.emergency_distance  # a neighbour inside S_2
+    assert close.sum() >= 6
+    assert np.all(info["reward_terms"]["collision"] == 0.0)  # no proximity penalty from the neighbours
+    assert np.all(info["reward_terms"]["formation"][close] != 0.0)  # eq. 18 is active for them

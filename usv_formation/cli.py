@@ -110,15 +110,36 @@ def _obstacle_list(text: str) -> list[int]:
 
 
 def _cmd_evaluate(args) -> int:
-    from .learn.evaluate import evaluate_leader
+    from .learn.evaluate import FOLLOWER_POLICIES, evaluate_followers, evaluate_leader
 
+    import torch
+
+    torch.set_num_threads(1)
     rows = []
     for n in _obstacle_list(args.obstacles):
-        r = evaluate_leader(args.policy, model=args.model, obstacles=n, episodes=args.episodes, seed=args.seed)
+        if args.policy in FOLLOWER_POLICIES:
+            model = args.model
+            if model is None and args.policy != "forca":
+                from .learn.policies import shipped_follower_model
+
+                model = str(shipped_follower_model(args.followers, args.policy))
+            r = evaluate_followers(args.policy, model=model, n_followers=args.followers, obstacles=n,
+                                   episodes=args.episodes, seed=args.seed, leader=args.leader)
+            label = f"{args.policy} x{args.followers}"
+        else:
+            model = args.model
+            if model is None and args.policy == "gppo":
+                from .learn.policies import shipped_model
+
+                model = str(shipped_model("gppo_leader.pt"))
+            r = evaluate_leader(args.policy, model=model, obstacles=n, episodes=args.episodes, seed=args.seed)
+            label = args.policy
         rows.append(r)
         nav = "-" if r["navigation_time_s"] is None else f"{r['navigation_time_s']:.1f} s"
-        print(f"{args.policy:5s} obstacles {n:2d}: success {r['success_rate']:.3f}  collisions {r['collision_rate']:.3f}"
-              f"  timeouts {r['timeout_rate']:.3f}  navigation time {nav}  average reward {r['average_reward']:.1f}")
+        extra = f"  formation error {r['mean_formation_error_m']:.2f} m" if "mean_formation_error_m" in r else ""
+        print(f"{label:5s} obstacles {n:2d}: success {r['success_rate']:.3f}  collisions {r['collision_rate']:.3f}"
+              f"  timeouts {r['timeout_rate']:.3f}  navigation time {nav}  average reward {r['average_reward']:.1f}{extra}",
+              flush=True)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(rows, indent=2))
@@ -175,8 +196,11 @@ def main(argv=None) -> int:
     t.add_argument("--out", default=None, help="checkpoint path (default out/<algorithm>...pt)")
     t.set_defaults(func=_cmd_train)
     ev = sub.add_parser("evaluate", help="success rate, navigation time, reward, collisions on fresh seeds")
-    ev.add_argument("--policy", choices=["gppo", "los"], required=True)
-    ev.add_argument("--model", default=None, help="checkpoint (.pt with its .json sidecar) for learned policies")
+    ev.add_argument("--policy", choices=["gppo", "los", "mha_mappo", "mappo", "forca"], required=True,
+                    help="leader: gppo, los; followers: mha_mappo, mappo, forca")
+    ev.add_argument("--model", default=None, help="checkpoint (.pt with its .json sidecar); default: the shipped one")
+    ev.add_argument("--followers", type=int, default=6, help="followers: number of followers")
+    ev.add_argument("--leader", choices=["gppo", "los"], default="gppo", help="followers: who drives the virtual leader")
     ev.add_argument("--obstacles", default="10", help="N, a list '1,5,10' or a range '1-10'")
     ev.add_argument("--episodes", type=int, default=500)
     ev.add_argument("--seed", type=int, default=10_000, help="episode k uses seed + k")

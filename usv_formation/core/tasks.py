@@ -10,6 +10,8 @@ Episodes, as documented in ``docs/environments.md``:
 
 - Leader task: success when the leader comes within ``goal_radius`` of the goal;
   terminated on success or collision; truncated at the scenario's ``duration``.
+- Formation task: rewards (eqs. 18-23) take d_m as the distance to the nearest obstacle,
+  ship or coastline (``World`` obs ``follower_obstacle_clearance``), not to the other USVs.
 - Formation task: the leader is driven by ``leader_controller`` (LOS by default, the
   trained G-PPO later). Success when the leader has reached its goal and every follower is
   within ``max_error`` (d_e^2, Table 1) of its expected position; failure on any collision
@@ -224,7 +226,11 @@ class FormationTask(_Task):
         self._update_reached()
         o = w.obs
         collided = o["collided"].copy()  # a copy: an auto-reset rewrites the world's arrays
-        d_m = o["follower_scan"].min(axis=-1)
+        # d_m of eqs. 18, 21, 22: the nearest obstacle, ship or coastline, not a fellow USV (in a
+        # ring of 6 at 20 m the neighbours' hulls are ~18.8 m away, inside S_2 = 20.7 m, which
+        # would switch eqs. 18 and 21 off for the whole episode); USV-USV collisions still
+        # cost eq. 22's collision reward, and ORCA's v_new keeps the USVs apart
+        d_m = o["follower_obstacle_clearance"]
         v_new = np.hypot(o["orca_velocity"][..., 0], o["orca_velocity"][..., 1])
         reward, parts = follower_reward(o["follower_error"], v_new, o["speed"][:, 1:], d_m, collided[:, 1:], self.rp)
         any_collision = collided.any(axis=-1)

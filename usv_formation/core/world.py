@@ -256,6 +256,10 @@ class World:
             obs["follower_scan"] = scan(eta[:, 1:], circles, segments, boxes, self.follower_self_box)
             fclear = clearance(eta[:, 1:, :2], circles, segments, boxes, self.follower_self_box)
             obs["follower_clearance"] = fclear
+            # to obstacles, ships and coastlines only (not the other USVs), capped at the lidar
+            # range: the d_m of the follower rewards (see tasks.FormationTask)
+            obs["follower_obstacle_clearance"] = np.minimum(
+                clearance(eta[:, 1:, :2], circles, segments, ships, np.full(F, -1, dtype=np.int64)), MAX_RANGE)
             collided[:, 1:] = fclear < self.fp.vessel_radius
             exp = fm.expected_positions(eta[:, 0, :2], chi, self.scenario.offsets_d, self.scenario.offsets_theta)
             obs["expected"] = exp

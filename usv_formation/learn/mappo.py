@@ -62,7 +62,9 @@ class MAPPOConfig:
     reward_scale: float = 0.01
     total_steps: int = 1_000_000  # environment steps (each moves every follower once)
     seed: int = 0
-    reward_overrides: dict = field(default_factory=dict)
+    # eq. 22 as printed pays less the closer the obstacle (see core/rewards.py); train with the
+    # penalty that grows as it closes in, as the text describes
+    reward_overrides: dict = field(default_factory=lambda: {"proximity_form": "shaped"})
     pretrain_iterations: int = 4  # DAgger iterations imitating F-ORCA before MAPPO (0: from scratch)
     pretrain_steps: int = 128  # environment steps per DAgger iteration
     init_log_std: float = -1.0  # exploration noise of the actor at the start of MAPPO

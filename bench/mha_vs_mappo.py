@@ -1,0 +1,116 @@
+"""MHA-MAPPO against MAPPO: the same budget, seeds and warm start; only the critic differs.
+
+    .venv/bin/python bench/mha_vs_mappo.py --followers 3 --obstacles 3 --steps 150000 --seeds 0 1 2 --out out/mha_vs_mappo
+
+For each critic ("mha": attention over the other followers, eqs. 8-12; "concat": MAPPO's
+concatenated global state) and each seed, a run is trained in-process and its history is kept.
+Reported per run: environment steps until the training success rate (last 200 episodes,
+stochastic policy) first reaches ``--target`` (0.9 unless given; "not reached" otherwise),
+the final training success rate, and the deterministic success rate of the final actor on
+``--eval-episodes`` fresh seeds. A plot of training success against steps, mean and spread
+over seeds, goes beside the JSON summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def steps_to(history: list[dict], target: float) -> int | None:
+    for row in history:
+        if row["success_rate"] == row["success_rate"] and row["success_rate"] >= target:
+            return int(row["steps"])
+    return None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--followers", type=int, default=3)
+    ap.add_argument("--obstacles", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=150_000)
+    ap.add_argument("--envs", type=int, default=64)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--pretrain", type=int, default=4, help="DAgger iterations from F-ORCA before MAPPO (0: none)")
+    ap.add_argument("--target", type=float, default=0.9)
+    ap.add_argument("--eval-episodes", type=int, default=200)
+    ap.add_argument("--out", default="out/mha_vs_mappo")
+    args = ap.parse_args(argv)
+
+    import torch
+
+    from usv_formation.learn.evaluate import evaluate_followers
+    from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer
+
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = []
+    for seed in args.seeds:  # alternate the critics so that machine load falls on both alike
+        for critic in ("mha", "concat"):
+            cfg = MAPPOConfig(n_followers=args.followers, n_dynamic_obstacles=args.obstacles, critic=critic,
+                              total_steps=args.steps, n_envs=args.envs, seed=seed, pretrain_iterations=args.pretrain)
+            tr = MAPPOTrainer(cfg)
+            t0 = time.time()
+            ckpt = out / f"{critic}_seed{seed}.pt"
+            hist = tr.train(progress=True, checkpoint=ckpt, tensorboard=out / "tb" / f"{critic}_seed{seed}")
+            wall = time.time() - t0
+            ev = evaluate_followers("mha_mappo" if critic == "mha" else "mappo", model=str(ckpt),
+                                    n_followers=args.followers, obstacles=args.obstacles,
+                                    episodes=args.eval_episodes, seed=900_000 + 1000 * seed)
+            runs.append({"critic": critic, "algorithm": cfg.algorithm, "seed": seed, "wall_s": wall,
+                         "steps_to_target": steps_to(hist, args.target), "final_training_success": hist[-1]["success_rate"],
+                         "eval_success": ev["success_rate"], "eval_collision": ev["collision_rate"],
+                         "curve": [(h["steps"], h["success_rate"]) for h in hist]})
+            print(f"{cfg.algorithm:9s} seed {seed}: steps to {args.target:.0%} {runs[-1]['steps_to_target']}, "
+                  f"final training success {hist[-1]['success_rate']:.3f}, eval success {ev['success_rate']:.3f} "
+                  f"({wall:.0f} s)", flush=True)
+            (out / "summary.json").write_text(json.dumps({"args": vars(args), "runs": runs}, indent=2, default=float))
+    _plot(runs, out / "training_success.png", args)
+    for critic in ("mha", "concat"):
+        rs = [r for r in runs if r["critic"] == critic]
+        reached = [r["steps_to_target"] for r in rs if r["steps_to_target"] is not None]
+        print(f"{rs[0]['algorithm']:9s}: reached {args.target:.0%} in {len(reached)}/{len(rs)} seeds"
+              + (f" (median {int(np.median(reached))} steps)" if reached else "")
+              + f"; final training success {np.mean([r['final_training_success'] for r in rs]):.3f}"
+              f", eval success {np.mean([r['eval_success'] for r in rs]):.3f} (mean over seeds)")
+    print(f"wrote {out / 'summary.json'} and {out / 'training_success.png'}")
+    return 0
+
+
+def _plot(runs, path, args) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for critic, color in (("mha", "tab:red"), ("concat", "tab:blue")):
+        rs = [r for r in runs if r["critic"] == critic]
+        if not rs:
+            continue
+        n = min(len(r["curve"]) for r in rs)
+        steps = np.array([s for s, _ in rs[0]["curve"][:n]])
+        ys = np.array([[v for _, v in r["curve"][:n]] for r in rs], dtype=float)
+        ax.plot(steps, np.nanmean(ys, axis=0), color=color, label=f"{rs[0]['algorithm']} (mean of {len(rs)} seeds)")
+        ax.fill_between(steps, np.nanmin(ys, axis=0), np.nanmax(ys, axis=0), color=color, alpha=0.2)
+    ax.axhline(args.target, color="grey", ls="--", lw=0.8)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("training success rate (last 200 episodes)")
+    ax.set_title(f"{args.followers} followers, {args.obstacles} dynamic obstacles")
+    ax.set_ylim(0, 1)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
