@@ -42,6 +42,7 @@ setup(
             "leader_node = usv_formation.ros.leader_node:main",
             "follower_node = usv_formation.ros.follower_node:main",
             "replay_node = usv_formation.ros.replay_node:main",
+            "trainer_node = usv_formation.ros.trainer_node:main",
         ],
     },
 )

@@ -349,6 +349,7 @@ def expected_topics(ns: str) -> dict:
         **{f"{v}/odom": "nav_msgs/msg/Odometry" for v in VESSELS},
         **{f"{v}/scan": "sensor_msgs/msg/LaserScan" for v in VESSELS},
         **{f"{v}/cmd": "sensor_msgs/msg/JointState" for v in VESSELS},
+        **{f"{v}/joint_states": "sensor_msgs/msg/JointState" for v in VESSELS},
         "leader/goal": "geometry_msgs/msg/PoseStamped", "formation/expected": "geometry_msgs/msg/PoseArray",
         "world/markers": "visualization_msgs/msg/MarkerArray", "sim/status": "std_msgs/msg/String",
     }
@@ -379,6 +380,22 @@ def test_recording_reads_back_and_matches_engine(processes, ns, make_agent, tmp_
     for v in VESSELS:
         assert sorted(odom[v]) == [k * DT_NS for k in range(n + 1)]
     assert_matches_engine(odom, engine_run(11, n), range(n + 1))
+    # the actual rudder angle (servo lag and rate limit), per vessel and step, as the engine has it
+    w = World(load_scenario("triangle_static"), 1, seed=11)
+    rud = np.array([[CMDS[v][0] for v in VESSELS]])
+    spd = np.array([[CMDS[v][1] for v in VESSELS]])
+    joints = {(topic.split("/")[-2], m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec): m
+              for topic, _, m in msgs if topic.endswith("/joint_states")}
+    assert len(joints) == (n + 1) * len(VESSELS)
+    prev = w.vessels.rudder[0].copy()
+    for k in range(n + 1):
+        for i, v in enumerate(VESSELS):
+            m = joints[(v, k * DT_NS)]
+            assert list(m.name) == ["rudder"] and m.position[0] == w.vessels.rudder[0, i], (v, k)
+            assert abs(m.velocity[0] - (w.vessels.rudder[0, i] - prev[i]) / 0.5) < 1e-12, (v, k)
+        prev = w.vessels.rudder[0].copy()
+        w.step(rud, spd)
+    assert 0.0 < abs(joints[("follower_3", DT_NS)].position[0]) < abs(CMDS["follower_3"][0])  # lags the command
     cmds = [m for topic, _, m in msgs if topic == f"{ns}/follower_3/cmd"]
     assert len(cmds) >= n and all(abs(m.position[0] - CMDS["follower_3"][0]) < 1e-12 for m in cmds)
     # mcap_ros2 decodes the same odometry

@@ -97,6 +97,10 @@ def _cmd_train(args) -> int:
         else:
             trainer.model.load_state_dict(state)
     tb = args.tensorboard or str(Path(out).with_suffix("")) + "_tb"
+    save = trainer.save
+    reproduce = "usv-formation " + " ".join(sys.argv[1:]) if argv_is_cli() else None
+    version = code_version()
+    trainer.save = lambda path, extra=None: save(path, {**(extra or {}), "reproduce": reproduce, "code_version": version})
     trainer.train(progress=True, checkpoint=out, tensorboard=tb)
     print(f"saved {out} (+ .json sidecar, .history.json, .train_state.pt); TensorBoard: tensorboard --logdir {tb}")
     return 0
@@ -143,7 +147,37 @@ def _cmd_evaluate(args) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(rows, indent=2))
+    if args.record_in_sidecar:
+        if not rows[0].get("model"):
+            print("usv-formation: error: --record-in-sidecar needs a learned policy's model", file=sys.stderr)
+            return 2
+        side = Path(rows[0]["model"]).with_suffix(".json")
+        meta = json.loads(side.read_text())
+        key = "evaluation" if args.policy == "gppo" else f"evaluation_{args.followers}_followers"
+        meta[key] = {"command": "usv-formation " + " ".join(sys.argv[1:]) if argv_is_cli() else None,
+                     "deterministic": True, "leader": None if args.policy == "gppo" else args.leader,
+                     "code_version": code_version(),
+                     "per_obstacle_count": {str(r["obstacles"]): {k: v for k, v in r.items() if k not in ("model", "policy")}
+                                            for r in rows}}
+        side.write_text(json.dumps(meta, indent=2))
+        print(f"recorded the evaluation in {side}")
     return 0
+
+
+def argv_is_cli() -> bool:
+    return Path(sys.argv[0]).name in ("usv-formation", "cli.py", "__main__.py")
+
+
+def code_version() -> str | None:
+    """``git describe`` of the package's checkout (with -dirty), or None outside a git checkout."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
 
 
 def _cmd_scenarios(args) -> int:
@@ -205,6 +239,8 @@ def main(argv=None) -> int:
     ev.add_argument("--episodes", type=int, default=500)
     ev.add_argument("--seed", type=int, default=10_000, help="episode k uses seed + k")
     ev.add_argument("--json", default=None)
+    ev.add_argument("--record-in-sidecar", action="store_true",
+                    help="write the figures (and this command) into the model's JSON sidecar")
     ev.set_defaults(func=_cmd_evaluate)
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
     s.set_defaults(func=_cmd_scenarios)

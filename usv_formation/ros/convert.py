@@ -21,6 +21,10 @@ forward, y left; SI units; yaw counter-clockwise from east.
   :func:`cmd_msg` fills ``effort`` with zeros (one entry per name, as JointState asks; the
   value is unused): Fast CDR pads an *empty* trailing float64[] with 4 bytes, which
   ``rosbags`` (0.11) then refuses to read from a recording ("CDR message size mismatch").
+- Rudder state (JointState, ``<vessel>/joint_states``): ``name = ['rudder']``, the *actual*
+  rudder angle (rad, after the servo's lag and rate limit) in ``position``, its mean rate over
+  the last control period (rad/s; 0 at an episode's start) in ``velocity``, ``effort`` zero
+  (unused). No array is left empty, for the same rosbags reason.
 
 Builders accept an optional ``out=`` message that is filled in place instead of allocating a
 new one (the simulator reuses its messages; publishing and serialising copy them).
@@ -225,6 +229,35 @@ def parse_cmd(msg: JointState) -> tuple[float, float]:
     return rudder, speed
 
 
+def joint_state_msg(stamp: Time, vessel: str, rudder_rad: float, rudder_rate: float = 0.0,
+                    out: JointState | None = None) -> JointState:
+    """``sensor_msgs/JointState`` of a vessel's rudder: actual angle (rad) in ``position``, rate
+    (rad/s) in ``velocity``; ``header.frame_id = '<vessel>/base_link'``."""
+    m = out if out is not None else JointState()
+    m.header.stamp = stamp
+    m.header.frame_id = base_link(vessel)
+    m.name = [RUDDER_JOINT]
+    m.position = [float(rudder_rad)]
+    m.velocity = [float(rudder_rate)]
+    m.effort = [0.0]  # unused; an empty float64[] would make the recording unreadable by rosbags
+    return m
+
+
+def rudder_from_joint_state(msg: JointState) -> float:
+    """The rudder angle (rad) of a ``<vessel>/joint_states`` message; :class:`ValueError` if
+    there is no joint ``rudder`` with a finite position."""
+    names = list(msg.name)
+    if RUDDER_JOINT not in names:
+        raise ValueError(f"joint state has no joint {RUDDER_JOINT!r} (names {names})")
+    i = names.index(RUDDER_JOINT)
+    if len(msg.position) <= i:
+        raise ValueError(f"joint state has {len(msg.position)} positions, the rudder is joint {i}")
+    r = float(msg.position[i])
+    if not math.isfinite(r):
+        raise ValueError(f"rudder angle is not finite: {r!r}")
+    return r
+
+
 # ---------------------------------------------------------------------------- goal, formation
 def goal_msg(stamp: Time, xy, out: PoseStamped | None = None) -> PoseStamped:
     """The leader's goal as ``geometry_msgs/PoseStamped`` in ``map`` (orientation: identity)."""
@@ -383,6 +416,7 @@ __all__ = [
     "stamp_from_seconds", "stamp_from_ns", "seconds_from_stamp", "ns_from_stamp",
     "vessel_names", "base_link", "yaw_from_quaternion",
     "odom_msg", "odom_to_state", "scan_msg", "scan_to_ranges", "cmd_msg", "parse_cmd",
+    "joint_state_msg", "rudder_from_joint_state",
     "goal_msg", "expected_msg", "expected_to_array", "markers_msg", "update_markers",
     "markers_have_motion", "clock_msg",
 ]

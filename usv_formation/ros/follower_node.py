@@ -5,15 +5,19 @@ A follower sees only what a real vessel could::
     subscribes  follower_<i>/odom  (nav_msgs/Odometry)      own pose (map), body velocity
                 follower_<i>/scan  (sensor_msgs/LaserScan)  own lidar, 24 beams, 60 m
                 leader/odom        (nav_msgs/Odometry)      the virtual leader's state, broadcast
+                follower_<i>/joint_states (sensor_msgs/JointState) own actual rudder angle;
+                                                             only for the learned policies
     publishes   follower_<i>/cmd   (sensor_msgs/JointState) [rudder, surge], stamped with the
                                                              stamp of the observation it answers
 
-An observation is the three messages with the same ``header.stamp``; it is answered once (a
+An observation is the three messages (four with ``joint_states``) with the same
+``header.stamp``, gathered in whatever order DDS delivers them; it is answered once (a
 repeated one gets the same command again). Once a ``sim/status`` (``status_topic``) has been
 seen, the status of the same stamp is joined too: it is not a sense but the experiment's
 episode counter, and the policy is reset when the episode number changes (``sim_node`` keeps
 its clock running over episodes) or when the stamps go backwards (a replayed or restarted
-stream). F-ORCA keeps no state; a learned policy with memory would.
+stream). F-ORCA keeps no state; the learned policies' GRU memory is carried from step to
+step and cleared there.
 
 F-ORCA from the vessel's own senses (``policy:=forca``, :func:`forca_from_senses`):
 
@@ -49,8 +53,17 @@ that the engine's F-ORCA avoids, since a lidar return has no velocity.
 Parameters:
 
 - ``follower_id`` (int >= 1, default 1): which follower this node drives.
-- ``policy`` (string, ``forca``): from :data:`FOLLOWER_POLICIES`; a learned policy (MHA-MAPPO
-  actor) plugs in by subclassing :class:`FollowerPolicy` and registering it.
+- ``policy`` (string, ``forca``): from :data:`FOLLOWER_POLICIES`: ``forca`` (above),
+  ``mha_mappo`` or ``mappo``: the trained followers' shared actor
+  (:class:`LearnedFollowerPolicy`: the 36 training features, with the expected position and
+  ORCA's v_new from the own lidar as in step 3 above, tie-break off). Another policy plugs in
+  by subclassing :class:`FollowerPolicy` and registering it.
+- ``model`` (``mha_mappo`` / ``mappo``; default the shipped
+  ``usv_formation/models/<policy>_<F>_followers.pt`` for the scenario's F followers): the
+  checkpoint with its JSON sidecar; a missing file stops the node (exit status 2) with the
+  path and how to train it (``usv-formation train followers --followers F``).
+- ``spacing`` (m, the scenario's), ``emergency_distance`` (m, the model's training value):
+  normaliser of the position features and distance of the emergency flag (learned policies).
 - ``scenario`` (string): scenario name or file; gives the formation layout and spacing, hence
   this follower's offset (d_i, theta_i), and the control period. Or give the offset directly:
   ``offset_distance`` (m) and ``offset_angle_deg`` (deg, counter-clockwise from the leader's
@@ -71,6 +84,7 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -110,6 +124,9 @@ __all__ = [
     "FollowerObservation",
     "FollowerPolicy",
     "FORCAPolicy",
+    "LearnedFollowerPolicy",
+    "MHAMAPPOFollowerPolicy",
+    "MAPPOFollowerPolicy",
     "FollowerNode",
     "forca_from_senses",
     "follower_offset",
@@ -131,7 +148,23 @@ class FollowerObservation:
     range_max: float
     leader_eta: np.ndarray  # (3,)
     leader_nu: np.ndarray  # (3,)
+    rudder: float = math.nan  # rad, own actual rudder angle (follower_<i>/joint_states) if the policy asks for it
     extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_msgs(cls, odom, scan, leader_odom, joint_states=None) -> "FollowerObservation":
+        """What ``follower_node`` builds from one step's messages (``joint_states`` optional;
+        :class:`ValueError` if it has no finite rudder angle)."""
+        eta, nu = convert.odom_to_state(odom)
+        l_eta, l_nu = convert.odom_to_state(leader_odom)
+        ranges = np.asarray(convert.scan_to_ranges(scan), dtype=float)
+        angles = float(scan.angle_min) + float(scan.angle_increment) * np.arange(len(ranges))
+        obs = cls(convert.seconds_from_stamp(odom.header.stamp), np.asarray(eta, dtype=float),
+                  np.asarray(nu, dtype=float), ranges, angles, float(scan.range_max), np.asarray(l_eta, dtype=float),
+                  np.asarray(l_nu, dtype=float))
+        if joint_states is not None:
+            obs.rudder = convert.rudder_from_joint_state(joint_states)
+        return obs
 
 
 class FollowerPolicy:
@@ -140,9 +173,13 @@ class FollowerPolicy:
     Constructors take keyword arguments ``follower_id``, ``offset`` ``(d, theta)``,
     ``formation_params``, ``vessel_params``, ``steering``, ``control_period``,
     ``scan_point_radius``, ``scenario``, ``node``, and ignore what they do not need.
+
+    A policy that observes its actual rudder angle sets ``needs_rudder = True``: the node then
+    also waits for ``follower_<i>/joint_states`` of the observation's stamp.
     """
 
     name = ""
+    needs_rudder = False
 
     def reset(self) -> None:
         pass
@@ -243,6 +280,143 @@ class FORCAPolicy(FollowerPolicy):
         return self.last["rudder"], self.last["speed"]
 
 
+class LearnedFollowerPolicy(FollowerPolicy):
+    """The followers' shared MHA-MAPPO / MAPPO actor (GRU, deterministic: the Gaussian's mean)
+    driving this one follower (decentralised execution: the centralised critic is not needed).
+
+    Observation: ``FormationTask``'s 36 features
+    (:func:`usv_formation.ros.observations.follower_observation_from_state`) from the own
+    odometry, lidar and actual rudder angle and the leader's odometry. The expected position
+    and ORCA's ``v_new`` come from :func:`forca_from_senses` on the follower's own lidar, with
+    the deadlock tie-break off (the engine's v_new, which the policy was trained on, has none);
+    that ORCA treats lidar returns as static discs and so differs from the engine's, which
+    knows the neighbours' true velocities. The GRU memory is carried from step to step and
+    cleared by :meth:`reset` (a new episode). Actions map to rudder +-20 deg, speed [0, 5] m/s.
+
+    Node parameters: ``model`` (default the shipped
+    ``usv_formation/models/<algorithm>_<F>_followers.pt`` for the scenario's F followers),
+    ``spacing`` (m, the scenario's; the normaliser of the position features) and
+    ``emergency_distance`` (m, S_2 of the reward the model was trained with: its sidecar's
+    reward overrides, else ``params/training.yaml``).
+    """
+
+    algorithm = "mha_mappo"
+    needs_rudder = True
+
+    def __init__(self, *, offset: tuple[float, float], formation_params: FormationParams, steering: SteeringParams,
+                 vessel_params=None, control_period: float = 0.5, scan_point_radius: float = 0.5,
+                 scenario: Scenario | None = None, node: Node | None = None, model: str | None = None,
+                 spacing: float | None = None, emergency_distance: float | None = None, **_ignored: Any):
+        from ..core.rewards import load_reward_params  # noqa: PLC0415
+        from ..core.vessel import VesselParams  # noqa: PLC0415
+        from ..learn.policies import FollowerPolicy as LearnedActor  # noqa: PLC0415 - torch only when used
+        from ..learn.policies import read_sidecar, shipped_follower_model  # noqa: PLC0415
+        from .leader_node import _check_model_file  # noqa: PLC0415
+
+        vp = vessel_params or VesselParams.from_file()
+        default = str(shipped_follower_model(scenario.n_followers, self.algorithm)) if scenario is not None else ""
+        if node is not None:
+            model = declare(node, "model", default, str,
+                            f"{self.algorithm} checkpoint (.pt with its .json sidecar); default the shipped one "
+                            "for the scenario's number of followers")
+        model = model or default
+        if not model:
+            raise ParameterError(f"parameter 'model' is needed: without a 'scenario' there is no default "
+                                 f"{self.algorithm} model (the shipped ones are per number of followers)")
+        n = scenario.n_followers if scenario is not None else "N"
+        algo = "" if self.algorithm == "mha_mappo" else f" --algorithm {self.algorithm}"
+        hint = (f"; train one with `usv-formation train followers --followers {n}{algo} --out {model}`"
+                if Path(model).expanduser() == Path(default) else "")
+        path = _check_model_file(model, self.algorithm, hint)
+        meta = read_sidecar(path)
+        rp = load_reward_params()[1]
+        overrides = (meta.get("config") or {}).get("reward_overrides") or {}
+        ed_default = float(overrides.get("emergency_distance", rp.emergency_distance))
+        sp_default = float(scenario.spacing) if scenario is not None else math.nan
+        if node is not None:
+            spacing = declare(node, "spacing", sp_default, float,
+                              "m; formation spacing, normaliser of the position features")
+            emergency_distance = declare(node, "emergency_distance", ed_default, float,
+                                         "m; S_2, the emergency flag's distance")
+            import torch  # noqa: PLC0415
+
+            torch.set_num_threads(1)  # one small GRU per step: threads only add latency
+        self.spacing = float(sp_default if spacing is None else spacing)
+        self.emergency_distance = float(ed_default if emergency_distance is None else emergency_distance)
+        if not (math.isfinite(self.spacing) and self.spacing > 0):
+            raise ParameterError(f"parameter 'spacing' must be a number > 0 m (needed without a 'scenario'), "
+                                 f"got {self.spacing}")
+        if not (math.isfinite(self.emergency_distance) and self.emergency_distance >= 0):
+            raise ParameterError("parameter 'emergency_distance' must be a number >= 0 m, "
+                                 f"got {self.emergency_distance}")
+        want = "MHA-MAPPO" if self.algorithm == "mha_mappo" else "MAPPO"
+        if meta.get("algorithm") != want and node is not None:
+            node.get_logger().warning(f"policy {self.algorithm!r} with a model trained as {meta.get('algorithm')!r} "
+                                      f"({path}); the actor is the same network, so it runs")
+        try:
+            self.net = LearnedActor(path, n_envs=1, n_followers=1)
+        except Exception as exc:  # a wrong or corrupt checkpoint
+            raise ParameterError(f"parameter 'model': cannot load {self.algorithm} model {str(path)!r}: "
+                                 f"{exc}") from None
+        self.model_path = path
+        self.meta = meta
+        self.offset = (float(offset[0]), float(offset[1]))
+        self.fp = formation_params
+        self.steering = steering
+        self.control_period = float(control_period)
+        self.scan_point_radius = float(scan_point_radius)
+        self.rudder_limit = float(vp.action_rudder_max)
+        self.speed_limit = float(vp.action_speed_max)
+        self.rudder_norm = float(vp.rudder_max)
+        self.last: dict[str, Any] | None = None
+        self.steps = 0  # observations acted on since the last reset
+
+    def reset(self) -> None:
+        self.net.reset()
+        self.last = None
+        self.steps = 0
+
+    def observation(self, obs: FollowerObservation) -> np.ndarray:
+        """The 36 features of ``obs`` (ORCA from the own lidar); keeps ORCA's result in :attr:`last`."""
+        from .observations import follower_observation_from_state  # noqa: PLC0415
+
+        if not math.isfinite(obs.rudder):
+            raise ValueError("the learned follower needs its actual rudder angle (follower_<i>/joint_states)")
+        self.last = r = forca_from_senses(
+            obs.eta, obs.nu, obs.ranges, obs.beam_angles, obs.range_max, obs.leader_eta, obs.leader_nu,
+            self.offset[0], self.offset[1], self.fp, self.steering, self.control_period, self.scan_point_radius,
+            deadlock_bias_deg=0.0)
+        return follower_observation_from_state(obs.eta, obs.nu, obs.ranges, obs.leader_eta, obs.leader_nu,
+                                               r["expected"], self.spacing, obs.rudder, r["v_new"],
+                                               self.emergency_distance, rudder_max=self.rudder_norm)
+
+    def act(self, obs: FollowerObservation) -> tuple[float, float]:
+        from ..core.gym_env import unit_to_command  # noqa: PLC0415
+
+        x = self.observation(obs)
+        if not np.all(np.isfinite(x)):  # a NaN would poison the GRU memory for good
+            raise ValueError(f"non-finite follower observation {x.tolist()}")
+        a = self.net.act_unit(x[None, None])[0]
+        self.steps += 1
+        cmd = unit_to_command(a, self.rudder_limit, self.speed_limit)[0]
+        return float(cmd[0]), float(cmd[1])
+
+
+@register_follower_policy("mha_mappo")
+class MHAMAPPOFollowerPolicy(LearnedFollowerPolicy):
+    """MHA-MAPPO's actor (:class:`LearnedFollowerPolicy`); default model ``mha_mappo_<F>_followers.pt``."""
+
+    algorithm = "mha_mappo"
+
+
+@register_follower_policy("mappo")
+class MAPPOFollowerPolicy(LearnedFollowerPolicy):
+    """MAPPO's actor, the ablation without attention (:class:`LearnedFollowerPolicy`); default
+    model ``mappo_<F>_followers.pt``."""
+
+    algorithm = "mappo"
+
+
 def follower_offset(scenario: Scenario | None, follower_id: int, offset_distance: float = math.nan,
                     offset_angle_deg: float = math.nan) -> tuple[float, float]:
     """(d_i, theta_i) of follower ``follower_id``: explicit values if given, else the scenario's layout."""
@@ -301,8 +475,10 @@ class FollowerNode(Node):
         self._warm_up()
         status_topic = declare(self, "status_topic", "sim/status", str,
                                "the sim's JSON status (episode number, stamp); empty: not used")
-        self.matcher = ObservationMatcher(["odom", "scan", "leader"])
+        self.matcher = ObservationMatcher(["odom", "scan", "leader"]
+                                          + (["joint_states"] if self.policy.needs_rudder else []))
         self.episodes = EpisodeTracker()
+        self._received: dict[str, int] = {}  # messages per source
         self.last_answer: tuple[int, float, float] | None = None
         self.n_answered = 0
         v = self.vessel
@@ -312,6 +488,9 @@ class FollowerNode(Node):
         self.create_subscription(Odometry, f"{v}/odom", lambda m: self._on_obs("odom", m), OBS_QOS)
         self.create_subscription(LaserScan, f"{v}/scan", lambda m: self._on_obs("scan", m), OBS_QOS)
         self.create_subscription(Odometry, "leader/odom", lambda m: self._on_obs("leader", m), OBS_QOS)
+        if self.policy.needs_rudder:
+            self.create_subscription(JointState, f"{v}/joint_states", lambda m: self._on_obs("joint_states", m),
+                                     OBS_QOS)
         self.get_logger().info(
             f"follower_node {v}: policy {policy_name!r}, offset d = {offset[0]:.2f} m, "
             f"theta = {math.degrees(offset[1]):.1f} deg, scenario {sc.name if sc else None!r}")
@@ -321,7 +500,7 @@ class FollowerNode(Node):
         z = np.zeros(3)
         n = convert.N_BEAMS
         obs = FollowerObservation(0.0, np.array([-10.0, 0.0, 0.0]), z, np.r_[20.0, np.full(n - 1, 60.0)],
-                                  np.arange(n) * convert.ANGLE_INCREMENT, 60.0, z, z)
+                                  np.arange(n) * convert.ANGLE_INCREMENT, 60.0, z, z, rudder=0.0)
         self.policy.act(obs)
         self.policy.reset()
 
@@ -335,6 +514,13 @@ class FollowerNode(Node):
             self._answer(*done)
 
     def _on_obs(self, source: str, msg) -> None:
+        n = self._received[source] = self._received.get(source, 0) + 1
+        if source == "odom" and n % 20 == 0 and "joint_states" in self.matcher.required \
+                and not self._received.get("joint_states"):
+            self.get_logger().warning(f"{n} odometry messages but no {self.vessel}/joint_states yet: policy "
+                                      f"{self.policy_name!r} needs the actual rudder angle (sim_node publishes it) "
+                                      "and waits for it",
+                                      throttle_duration_sec=10.0)
         done = self.matcher.add(source, stamp_key(msg.header.stamp), msg)
         if done is not None:
             self._answer(*done)
@@ -349,13 +535,12 @@ class FollowerNode(Node):
         if why is not None:
             self.policy.reset()
             self.get_logger().info(f"new episode ({why}): policy reset")
-        eta, nu = convert.odom_to_state(odom)
-        l_eta, l_nu = convert.odom_to_state(lead)
-        ranges = np.asarray(convert.scan_to_ranges(scan), dtype=float)
-        angles = float(scan.angle_min) + float(scan.angle_increment) * np.arange(len(ranges))
-        obs = FollowerObservation(t, np.asarray(eta, dtype=float), np.asarray(nu, dtype=float), ranges, angles,
-                                  float(scan.range_max), np.asarray(l_eta, dtype=float), np.asarray(l_nu, dtype=float))
-        rudder, speed = self.policy.act(obs)
+        try:
+            obs = FollowerObservation.from_msgs(odom, scan, lead, msgs.get("joint_states"))
+            rudder, speed = self.policy.act(obs)
+        except ValueError as exc:  # unanswered: the sim counts a miss and applies its fallback
+            self.get_logger().warning(f"observation at t = {t:.3f} s not answered: {exc}", throttle_duration_sec=2.0)
+            return
         self.last_answer = (key, rudder, speed)
         self._publish(odom.header.stamp, rudder, speed)
 

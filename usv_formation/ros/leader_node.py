@@ -5,13 +5,17 @@ It sees what the leader itself senses and answers every observation with a comma
     subscribes  leader/odom  (nav_msgs/Odometry)       own pose (map) and body velocity
                 leader/scan  (sensor_msgs/LaserScan)   own lidar, 24 beams
                 leader/goal  (geometry_msgs/PoseStamped)
+                leader/joint_states (sensor_msgs/JointState)  actual rudder angle; only for
+                                                        policies that observe it (``gppo``)
     publishes   leader/cmd   (sensor_msgs/JointState)  [rudder, surge], stamped with the
                                                         stamp of the observation it answers
 
     optional    sim/status   (std_msgs/String, JSON)   the sim's episode number and step stamp
 
-An observation is the ``odom`` and ``scan`` with the same ``header.stamp`` (the sim stamps all
-observations of step k with t_k; in lockstep it waits for the ``cmd`` stamped t_k). Once a
+An observation is the ``odom`` and ``scan`` (and, for ``gppo``, the ``joint_states``) with the
+same ``header.stamp`` (the sim stamps all observations of step k with t_k; in lockstep it
+waits for the ``cmd`` stamped t_k). DDS does not order messages across topics, so they are
+gathered by stamp (:class:`ObservationMatcher`) in whatever order they arrive. Once a
 ``sim/status`` has been seen (``sim_node`` publishes odom, scan, goal and status for every
 observation, the status carrying the stamp as ``stamp_ns``), the goal and the status of the
 same stamp are joined too, so that the answer to the first observation of an episode already
@@ -25,10 +29,19 @@ stream) or when a goal at a new position arrives.
 
 Parameters:
 
-- ``policy`` (string, ``los``): the decision maker, from :data:`LEADER_POLICIES`
-  (``los``: line-of-sight waypoint guidance, :func:`usv_formation.core.controllers.los_command`).
-  A learned policy plugs in by subclassing :class:`LeaderPolicy` and registering it with
+- ``policy`` (string, ``los``): the decision maker, from :data:`LEADER_POLICIES`:
+  ``los``: line-of-sight waypoint guidance (:func:`usv_formation.core.controllers.los_command`);
+  ``gppo``: the trained G-PPO leader (:class:`GPPOPolicy`), which behaves as
+  :class:`usv_formation.learn.policies.GPPOLeaderController` does in-process: GRU memory
+  carried between steps and cleared at a new episode, speed range [0, ``speed_limit``], slowing
+  down within ``slow_down_distance`` of the goal, and a hold (rudder 0, speed 0) once within
+  ``goal_radius`` of it.
+  Another policy plugs in by subclassing :class:`LeaderPolicy` and registering it with
   :func:`register_leader_policy`; an unknown name is refused, listing the known ones.
+- ``model`` (``gppo`` only; default the shipped ``usv_formation/models/gppo_leader.pt``): the
+  checkpoint, with its JSON sidecar beside it; a missing file stops the node (exit status 2,
+  naming the parameter and the path).
+- ``speed_limit`` (``gppo`` only; m/s, default ``cruise_speed``): top of the speed range.
 - ``scenario`` (string, optional): scenario name or file; gives the leader's waypoint path,
   its goal until a ``leader/goal`` arrives, and the defaults of ``cruise_speed``,
   ``goal_radius``. Without it the leader steers straight for the goal. If a goal arrives that
@@ -54,6 +67,7 @@ import json
 import math
 import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -81,6 +95,7 @@ __all__ = [
     "LeaderObservation",
     "LeaderPolicy",
     "LOSPolicy",
+    "GPPOPolicy",
     "LeaderNode",
     "EpisodeTracker",
     "ObservationMatcher",
@@ -140,7 +155,20 @@ class LeaderObservation:
     ranges: np.ndarray  # (n_beams,) m, counter-clockwise from the bow
     goal: np.ndarray  # (2,) x, y
     range_max: float = 60.0
+    rudder: float = math.nan  # rad, actual rudder angle (leader/joint_states) if the policy asks for it
     extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_msgs(cls, odom, scan, goal_xy, joint_states=None) -> "LeaderObservation":
+        """What ``leader_node`` builds from one step's messages (``joint_states`` optional;
+        :class:`ValueError` if it has no finite rudder angle)."""
+        eta, nu = convert.odom_to_state(odom)
+        obs = cls(t=convert.seconds_from_stamp(odom.header.stamp), eta=np.asarray(eta, dtype=float),
+                  nu=np.asarray(nu, dtype=float), ranges=np.asarray(convert.scan_to_ranges(scan), dtype=float),
+                  goal=np.array(goal_xy, dtype=float), range_max=float(scan.range_max))
+        if joint_states is not None:
+            obs.rudder = convert.rudder_from_joint_state(joint_states)
+        return obs
 
 
 class LeaderPolicy:
@@ -150,9 +178,14 @@ class LeaderPolicy:
     (:class:`SteeringParams`), ``cruise_speed``, ``goal_radius``, ``acceptance_radius``,
     ``slow_down_distance`` and ``node`` (the ROS node, for extra parameters), and should accept
     and ignore the ones they do not need (``**kwargs``).
+
+    A policy that observes the actual rudder angle sets ``needs_rudder = True``: the node then
+    also waits for ``leader/joint_states`` of the observation's stamp and fills
+    :attr:`LeaderObservation.rudder`.
     """
 
     name = ""
+    needs_rudder = False
 
     def reset(self) -> None:
         """Forget the episode's state (waypoint index, recurrent state, ...)."""
@@ -202,6 +235,107 @@ class LOSPolicy(LeaderPolicy):
         rudder, speed = los_command(obs.eta, obs.nu, wps[self.wp_index], obs.goal, self.cruise_speed,
                                     self.goal_radius, self.steering, self.slow_down_distance)
         return float(rudder), float(speed)
+
+
+def _check_model_file(path: str, what: str, hint: str = "") -> Path:
+    """The ``model`` parameter's file and its JSON sidecar must exist: else a ParameterError naming both."""
+    p = Path(path).expanduser()
+    if not p.is_file():
+        raise ParameterError(f"parameter 'model': {what} model file {str(p)!r} does not exist{hint}")
+    if not p.with_suffix(".json").is_file():
+        raise ParameterError(f"parameter 'model': {what} model {str(p)!r} has no JSON sidecar "
+                             f"{str(p.with_suffix('.json'))!r} (written next to it by training)")
+    return p
+
+
+@register_leader_policy("gppo")
+class GPPOPolicy(LeaderPolicy):
+    """The trained G-PPO leader (GRU actor, deterministic: the Gaussian's mean), as
+    :class:`usv_formation.learn.policies.GPPOLeaderController` drives it in-process.
+
+    Observation: the leader task's 31 features from odometry, lidar, goal and the *actual*
+    rudder angle (:func:`usv_formation.ros.observations.leader_observation_from_state`). The
+    GRU memory is carried from one observation to the next and cleared by :meth:`reset` (a new
+    episode). The speed range is scaled to [0, ``speed_limit``] (the trained leader at the
+    followers' top speed leaves them nothing to catch up with); near the goal the speed is at
+    most ``speed_limit * distance / slow_down_distance`` (as the LOS leader slows down), and
+    once the leader has come within ``goal_radius`` of the goal it holds (rudder 0, speed 0)
+    until the episode ends.
+
+    Node parameters: ``model`` (default the shipped ``usv_formation/models/gppo_leader.pt``;
+    its JSON sidecar must lie next to it) and ``speed_limit`` (m/s, default ``cruise_speed``,
+    itself the scenario's leader cruise speed; in (0, 5]).
+    """
+
+    needs_rudder = True
+
+    def __init__(self, *, node: Node | None = None, model: str | None = None, speed_limit: float | None = None,
+                 cruise_speed: float = 4.0, goal_radius: float = 10.0, slow_down_distance: float = 30.0,
+                 vessel_params: VesselParams | None = None, **_ignored: Any):
+        from ..learn.policies import GPPOLeaderPolicy, shipped_model  # noqa: PLC0415 - torch only when used
+
+        vp = vessel_params or VesselParams.from_file()
+        default = str(shipped_model("gppo_leader.pt"))
+        if node is not None:
+            model = declare(node, "model", default, str, "G-PPO leader checkpoint (.pt with its .json sidecar)")
+            speed_limit = declare(node, "speed_limit", float(cruise_speed), float,
+                                  "m/s; the policy's speed range is scaled to [0, speed_limit]")
+        path = _check_model_file(model or default, "G-PPO leader")
+        self.speed_limit = float(cruise_speed if speed_limit is None else speed_limit)
+        if not (math.isfinite(self.speed_limit) and 0.0 < self.speed_limit <= vp.action_speed_max):
+            raise ParameterError(f"parameter 'speed_limit' must be in (0, {vp.action_speed_max}] m/s, "
+                                 f"got {self.speed_limit}")
+        if node is not None:
+            import torch  # noqa: PLC0415
+
+            torch.set_num_threads(1)  # one small GRU per step: threads only add latency
+        try:
+            self.net = GPPOLeaderPolicy(path, n_envs=1)
+        except Exception as exc:  # a wrong or corrupt checkpoint
+            raise ParameterError(f"parameter 'model': cannot load G-PPO leader model {str(path)!r}: {exc}") from None
+        self.model_path = path
+        self.goal_scale = float(self.net.meta.get("goal_scale", 250.0))
+        self.goal_radius = float(goal_radius)
+        self.slow_down_distance = float(slow_down_distance)
+        self.rudder_limit = float(vp.action_rudder_max)
+        self.rudder_norm = float(vp.rudder_max)
+        self.arrived = False
+        self.steps = 0  # observations acted on since the last reset
+        # warm-up: the first real observation should not pay for torch's lazy initialisation
+        self.net.act_unit(np.zeros((1, 31), dtype=np.float32))
+        self.reset()
+
+    def reset(self) -> None:
+        self.net.reset()
+        self.arrived = False
+        self.steps = 0
+
+    def observation(self, obs: LeaderObservation) -> np.ndarray:
+        from .observations import leader_observation_from_state  # noqa: PLC0415
+
+        if not math.isfinite(obs.rudder):
+            raise ValueError("the G-PPO leader needs the actual rudder angle (leader/joint_states)")
+        return leader_observation_from_state(obs.eta, obs.nu, obs.ranges, obs.goal, obs.rudder, self.goal_scale,
+                                             rudder_max=self.rudder_norm)
+
+    def act(self, obs: LeaderObservation) -> tuple[float, float]:
+        from ..core.gym_env import unit_to_command  # noqa: PLC0415
+
+        x = self.observation(obs)
+        if not np.all(np.isfinite(x)):  # a NaN would poison the GRU memory for good
+            raise ValueError(f"non-finite leader observation {x.tolist()}")
+        d = obs.goal - obs.eta[:2]
+        dist = float(np.hypot(d[0], d[1]))
+        self.arrived |= dist < self.goal_radius
+        a = self.net.act_unit(x[None])
+        self.steps += 1
+        if self.arrived:
+            return 0.0, 0.0
+        cmd = unit_to_command(a, self.rudder_limit, self.speed_limit)[0]
+        speed = float(cmd[1])
+        if self.slow_down_distance > 0:
+            speed = min(speed, self.speed_limit * min(max(dist / self.slow_down_distance, 0.0), 1.0))
+        return float(cmd[0]), speed
 
 
 # ---------------------------------------------------------------------------------------------
@@ -365,8 +499,9 @@ class LeaderNode(Node):
                                "the sim's JSON status (episode number, stamp); empty: not used")
         self.goal: np.ndarray | None = np.asarray(sc.leader_goal, dtype=float).copy() if sc and sc.random is None else None
         self.latest_goal: np.ndarray | None = None
-        self.matcher = ObservationMatcher(["odom", "scan"])
+        self.matcher = ObservationMatcher(["odom", "scan"] + (["joint_states"] if self.policy.needs_rudder else []))
         self.episodes = EpisodeTracker()
+        self._received: dict[str, int] = {}  # messages per source
         self.last_answer: tuple[int, float, float] | None = None
         self.n_answered = 0
         self.n_resets = 0
@@ -378,6 +513,9 @@ class LeaderNode(Node):
             self.create_subscription(String, status_topic, self._on_status, LATCHED_QOS)
         self.create_subscription(Odometry, "leader/odom", lambda m: self._on_obs("odom", m), OBS_QOS)
         self.create_subscription(LaserScan, "leader/scan", lambda m: self._on_obs("scan", m), OBS_QOS)
+        if self.policy.needs_rudder:
+            self.create_subscription(JointState, "leader/joint_states", lambda m: self._on_obs("joint_states", m),
+                                     OBS_QOS)
         self.get_logger().info(
             f"leader_node: policy {policy_name!r}, scenario {sc.name if sc else None!r}, "
             f"cruise {cruise} m/s, goal radius {goal_radius} m"
@@ -417,6 +555,13 @@ class LeaderNode(Node):
             self._answer(*done)
 
     def _on_obs(self, source: str, msg) -> None:
+        n = self._received[source] = self._received.get(source, 0) + 1
+        if source == "odom" and n % 20 == 0 and "joint_states" in self.matcher.required \
+                and not self._received.get("joint_states"):
+            self.get_logger().warning(f"{n} odometry messages but no leader/joint_states yet: policy "
+                                      f"{self.policy_name!r} needs the actual rudder angle (sim_node publishes it) "
+                                      "and waits for it",
+                                      throttle_duration_sec=10.0)
         done = self.matcher.add(source, stamp_key(msg.header.stamp), msg)
         if done is not None:
             self._answer(*done)
@@ -440,11 +585,12 @@ class LeaderNode(Node):
             self.goal = np.asarray(goal, dtype=float)
         if why is not None:
             self._reset(why)
-        eta, nu = convert.odom_to_state(odom)
-        ranges = np.asarray(convert.scan_to_ranges(scan), dtype=float)
-        obs = LeaderObservation(t=t, eta=np.asarray(eta, dtype=float), nu=np.asarray(nu, dtype=float), ranges=ranges,
-                                goal=self.goal.copy(), range_max=float(scan.range_max))
-        rudder, speed = self.policy.act(obs)
+        try:
+            obs = LeaderObservation.from_msgs(odom, scan, self.goal, msgs.get("joint_states"))
+            rudder, speed = self.policy.act(obs)
+        except ValueError as exc:  # unanswered: the sim counts a miss and applies its fallback
+            self.get_logger().warning(f"observation at t = {t:.3f} s not answered: {exc}", throttle_duration_sec=2.0)
+            return
         self.last_answer = (key, rudder, speed)
         self._publish(odom.header.stamp, rudder, speed)
 

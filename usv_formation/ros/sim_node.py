@@ -1,9 +1,11 @@
 """``sim_node``: one simulated world (leader, followers, obstacles, target ships) on ROS 2 topics.
 
 A thin adapter over :class:`usv_formation.core.world.World` (``n_envs = 1``): it publishes
-each vessel's odometry and lidar, the goal, the expected formation, markers, ``/clock`` and a
-JSON status, takes ``sensor_msgs/JointState`` commands and advances the engine. The topic
-contract, QoS and the lockstep protocol are in ``msg_docs/topics.md``.
+each vessel's odometry, lidar and actual rudder angle (``<vessel>/joint_states``: the servo's
+lagged, rate-limited angle that the learned policies observe, not the commanded one), the
+goal, the expected formation, markers, ``/clock`` and a JSON status, takes
+``sensor_msgs/JointState`` commands and advances the engine. The topic contract, QoS and the
+lockstep protocol are in ``msg_docs/topics.md``.
 
 Modes
 -----
@@ -210,12 +212,15 @@ class SimNode(Node):
         self.step_ms = 0.0  # wall time of the previous step: engine call + publishing (+ recording)
 
         # ---- topics
-        self.pub_odom, self.pub_scan, self.subs = [], [], []
+        self.pub_odom, self.pub_scan, self.pub_joint, self.subs = [], [], [], []
         self.m_odom = [Odometry() for _ in range(V)]
         self.m_scan = [LaserScan() for _ in range(V)]
+        self.m_joint = [JointState() for _ in range(V)]
+        self._rudder_rate = np.zeros(V)  # mean actual rudder rate over the last control period (rad/s)
         for i, v in enumerate(self.vessels):
             self.pub_odom.append(self.create_publisher(Odometry, f"{v}/odom", QOS_DATA))
             self.pub_scan.append(self.create_publisher(LaserScan, f"{v}/scan", QOS_DATA))
+            self.pub_joint.append(self.create_publisher(JointState, f"{v}/joint_states", QOS_DATA))
         self.pub_goal = self.create_publisher(PoseStamped, "leader/goal", QOS_LATCHED)
         self.pub_expected = self.create_publisher(PoseArray, "formation/expected", QOS_DATA)
         self.pub_markers = self.create_publisher(MarkerArray, "world/markers", QOS_LATCHED)
@@ -230,6 +235,7 @@ class SimNode(Node):
         # topic names as resolved (namespace applied), for the bag and the log
         self.t_odom = [p.topic_name for p in self.pub_odom]
         self.t_scan = [p.topic_name for p in self.pub_scan]
+        self.t_joint = [p.topic_name for p in self.pub_joint]
         self.t_cmd = [s.topic_name for s in self.subs]
         self.t_goal, self.t_expected = self.pub_goal.topic_name, self.pub_expected.topic_name
         self.t_markers, self.t_clock, self.t_status = (self.pub_markers.topic_name, self.pub_clock.topic_name,
@@ -307,6 +313,7 @@ class SimNode(Node):
         for i in range(self.n_vessels):
             topics[self.t_odom[i]] = Odometry
             topics[self.t_scan[i]] = LaserScan
+            topics[self.t_joint[i]] = JointState
             topics[self.t_cmd[i]] = JointState
         topics.update({self.t_goal: PoseStamped, self.t_expected: PoseArray, self.t_markers: MarkerArray,
                        self.t_clock: ClockMsg, self.t_status: String})
@@ -330,7 +337,7 @@ class SimNode(Node):
         o = w.obs
         stamp = self.stamp
         self._last_pub = time.monotonic()
-        eta, nu = w.vessels.eta[0], w.vessels.nu[0]
+        eta, nu, rudder, rate = w.vessels.eta[0], w.vessels.nu[0], w.vessels.rudder[0], self._rudder_rate
         self._send(self.pub_clock, cv.clock_msg(stamp, out=self.m_clock), self.t_clock, record)
         lscan, fscan = o["leader_scan"][0], o.get("follower_scan")
         for i in range(self.n_vessels):
@@ -338,6 +345,8 @@ class SimNode(Node):
             self._send(self.pub_odom[i], cv.odom_msg(stamp, v, eta[i], nu[i], out=self.m_odom[i]), self.t_odom[i], record)
             ranges = lscan if i == 0 else fscan[0, i - 1]
             self._send(self.pub_scan[i], cv.scan_msg(stamp, v, ranges, out=self.m_scan[i]), self.t_scan[i], record)
+            self._send(self.pub_joint[i], cv.joint_state_msg(stamp, v, rudder[i], rate[i], out=self.m_joint[i]),
+                       self.t_joint[i], record)
         self._send(self.pub_goal, cv.goal_msg(stamp, w.goal[0], out=self.m_goal), self.t_goal, record)
         if w.n_followers:
             self._send(self.pub_expected, cv.expected_msg(stamp, o["expected"][0], float(o["chi"][0]),
@@ -368,6 +377,7 @@ class SimNode(Node):
             self.ignore_ns = self.now_ns
             self.origin_ns = self.now_ns + self.dt_ns
             self.world = self._make_world(self.seed)
+        self._rudder_rate[:] = 0.0
         self.k = 0
         self.outcome = OUTCOME_RUNNING
         self.leader_reached = bool(self.world.obs["leader_goal_distance"][0] < self.scenario.goal_radius)
@@ -419,7 +429,10 @@ class SimNode(Node):
             spd[i] = s
         w = self.world
         t0 = time.perf_counter()
+        prev = w.vessels.rudder[0].copy()
         w.step(self._rud, self._spd)
+        np.subtract(w.vessels.rudder[0], prev, out=self._rudder_rate)
+        self._rudder_rate /= w.dt
         self.k += 1
         self.total_steps += 1
         self._set_clock()

@@ -1,0 +1,492 @@
+"""The learned policies on ROS: observations from messages, the G-PPO leader node, the
+MHA-MAPPO / MAPPO follower nodes.
+
+Pure parts run in-process. The node tests start real processes (``processes`` fixture: own
+process groups, always ended, also on failure) on a DDS domain of this module's own (81..100)
+with discovery limited to this host. A shipped follower model need not exist: a tiny,
+untrained MHA-MAPPO checkpoint is written to a temporary directory for them (its actor is a
+GRU like the trained one; what it steers like does not matter here).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+torch = pytest.importorskip("torch")
+
+from rclpy.serialization import deserialize_message  # noqa: E402
+
+from conftest import wait_for  # noqa: E402
+from usv_formation.core.controllers import SteeringParams  # noqa: E402
+from usv_formation.core.rewards import load_reward_params  # noqa: E402
+from usv_formation.core.scenario import load_scenario  # noqa: E402
+from usv_formation.core.tasks import FormationTask, LeaderTask  # noqa: E402
+from usv_formation.core.vessel import VesselParams  # noqa: E402
+from usv_formation.core.world import FormationParams, World  # noqa: E402
+from usv_formation.learn.policies import GPPOLeaderController, shipped_follower_model, shipped_model  # noqa: E402
+from usv_formation.ros import convert as cv  # noqa: E402
+from usv_formation.ros.bag_reader import read_bag_raw  # noqa: E402
+from usv_formation.ros.follower_node import FOLLOWER_POLICIES, FollowerObservation, follower_offset  # noqa: E402
+from usv_formation.ros.leader_node import LEADER_POLICIES, LeaderObservation  # noqa: E402
+from usv_formation.ros.observations import (  # noqa: E402
+    RUDDER_NORM, follower_observation_from_msgs, leader_observation_from_msgs)
+
+DOMAIN = 81 + os.getpid() % 20  # this module's own range (81..100)
+REPO = Path(__file__).resolve().parents[1]
+LEADER_MODEL = shipped_model("gppo_leader.pt")
+VP = VesselParams.from_file()
+FP = FormationParams.from_file()
+EMERGENCY = load_reward_params()[1].emergency_distance
+# the engine's features against the ones from messages: float32 rounding (a LaserScan carries
+# float32 ranges), i.e. a float32 ulp or two
+F32 = dict(rtol=2.5e-7, atol=1.2e-7)
+
+
+@pytest.fixture
+def ros_env(ros_env):
+    env = dict(ros_env)
+    env["ROS_DOMAIN_ID"] = str(DOMAIN)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["NUMBA_NUM_THREADS"] = "1"
+    return env
+
+
+@pytest.fixture(scope="module")
+def follower_model(tmp_path_factory):
+    """A tiny, untrained MHA-MAPPO checkpoint (+ sidecar) for 3 followers."""
+    from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("follower_model") / "mha_mappo_tiny.pt"
+    tr = MAPPOTrainer(MAPPOConfig(n_followers=3, n_envs=4, rollout_steps=16, seq_len=16, minibatches=1,
+                                  pretrain_iterations=0))
+    tr.save(path)
+    return path
+
+
+def _msgs(w, e, v, k):
+    """Odometry and LaserScan of vessel index ``v`` of environment ``e`` at step ``k``."""
+    st = cv.stamp_from_ns(k * 500_000_000)
+    name = cv.vessel_names(w.n_followers)[v] if v else "leader"
+    ranges = w.obs["leader_scan"][e] if v == 0 else w.obs["follower_scan"][e, v - 1]
+    return cv.odom_msg(st, name, w.vessels.eta[e, v], w.vessels.nu[e, v]), cv.scan_msg(st, name, ranges)
+
+
+# ----------------------------------------------------------------------- observations (no DDS)
+
+def test_rudder_normaliser_is_the_vessels():
+    assert RUDDER_NORM == pytest.approx(VP.rudder_max, abs=1e-15)
+
+
+def test_leader_observation_from_msgs_equals_engine():
+    task = LeaderTask("random_arena", 4, seed=1, overrides={"n_dynamic_obstacles": 10})
+    w = task.world
+    rng = np.random.default_rng(0)
+    hits = 0
+    for k in range(80):
+        ref = task.observe()
+        for e in range(w.n_envs):
+            odom, scan = _msgs(w, e, 0, k)
+            x = leader_observation_from_msgs(odom, scan, w.goal[e], float(w.vessels.rudder[e, 0]))
+            assert x.dtype == np.float32 and x.shape == (31,)
+            np.testing.assert_allclose(x, ref[e], **F32, err_msg=f"env {e} step {k}")
+            hits += int((x[:24] < 1.0).any())
+        task.step(np.stack([rng.uniform(-0.34, 0.34, 4), rng.uniform(0.0, 5.0, 4)], axis=-1))
+    assert hits > 20  # obstacles were in lidar range, not only open water
+    assert np.abs(w.vessels.rudder).max() > 0.05  # and the rudder feature is not all zero
+
+
+def test_follower_observation_from_msgs_equals_engine():
+    from usv_formation.core.controllers import FORCAFollowers
+
+    task = FormationTask("random_arena", 2, seed=3, overrides={"n_dynamic_obstacles": 10})
+    w = task.world
+    drive = FORCAFollowers(w)
+    sp = w.scenario.spacing
+    flags = []
+    for k in range(60):
+        ref = task.observe()
+        for e in range(w.n_envs):
+            lead, _ = _msgs(w, e, 0, k)
+            for i in range(w.n_followers):
+                odom, scan = _msgs(w, e, i + 1, k)
+                x = follower_observation_from_msgs(odom, scan, lead, w.obs["expected"][e, i], sp,
+                                                   float(w.vessels.rudder[e, i + 1]), w.obs["orca_velocity"][e, i],
+                                                   task.rp.emergency_distance)
+                assert x.dtype == np.float32 and x.shape == (36,)
+                np.testing.assert_allclose(x, ref[e, i], **F32, err_msg=f"env {e} follower {i} step {k}")
+                flags.append(x[35])
+        task.step(drive(w))
+    assert 0.0 < np.mean(flags) < 1.0  # both values of the emergency flag occurred
+
+
+def test_observation_features_by_hand():
+    st = cv.stamp_from_seconds(1.0)
+    ranges = np.full(24, 60.0)
+    ranges[6] = 15.0  # beam 6: 90 deg to port
+    # leader at the origin heading east, goal 100 m due north: bearing +90 deg in the body frame
+    odom = cv.odom_msg(st, "leader", [0.0, 0.0, 0.0], [2.0, -0.5, 0.1])
+    x = leader_observation_from_msgs(odom, cv.scan_msg(st, "leader", ranges), [0.0, 100.0], 0.2)
+    assert x[0] == 1.0 and x[6] == pytest.approx(0.25)  # no return reads 1, 15 m reads 15/60
+    assert x[24] == pytest.approx(100.0 / 250.0)
+    assert (x[25], x[26]) == (pytest.approx(1.0), pytest.approx(0.0, abs=1e-7))  # sin, cos of the bearing
+    np.testing.assert_allclose(x[27:], [0.4, -0.1, 0.1, 0.2 / math.radians(25.0)], rtol=1e-6)
+    assert leader_observation_from_msgs(odom, cv.scan_msg(st, "leader", ranges), [0.0, 100.0], 0.2,
+                                        goal_scale=100.0)[24] == pytest.approx(1.0)
+
+    # follower heading north at the origin; its expected position 10 m east, i.e. 10 m to starboard
+    f_odom = cv.odom_msg(st, "follower_1", [0.0, 0.0, math.pi / 2], [1.0, 0.0, 0.0])
+    l_odom = cv.odom_msg(st, "leader", [0.0, 10.0, 0.0], [3.0, 0.0, 0.0])  # leader heading east at 3 m/s
+    y = follower_observation_from_msgs(f_odom, cv.scan_msg(st, "follower_1", ranges), l_odom, [10.0, 0.0], 20.0,
+                                       -0.1, [0.0, 4.0], 20.7)
+    np.testing.assert_allclose(y[24:27], [0.0, -0.5, 0.5], atol=1e-7)  # body-frame (fwd, left) / spacing; error
+    np.testing.assert_allclose(y[27:31], [0.2, 0.0, 0.0, -0.1 / math.radians(25.0)], atol=1e-7)
+    np.testing.assert_allclose(y[31:33], [0.0, -0.6], atol=1e-7)  # east at 3 m/s = to starboard, / 5
+    np.testing.assert_allclose(y[33:35], [0.8, 0.0], atol=1e-7)  # v_new north at 4 m/s = straight ahead
+    assert y[35] == 1.0  # 15 m < S_2 = 20.7 m
+    ranges[6] = 25.0
+    assert follower_observation_from_msgs(f_odom, cv.scan_msg(st, "follower_1", ranges), l_odom, [10.0, 0.0], 20.0,
+                                          -0.1, [0.0, 4.0], 20.7)[35] == 0.0
+
+
+def test_joint_state_message_round_trip():
+    m = cv.joint_state_msg(cv.stamp_from_seconds(2.5), "follower_2", -0.123, 0.4)
+    assert list(m.name) == ["rudder"] and m.header.frame_id == "follower_2/base_link"
+    assert list(m.velocity) == [0.4] and list(m.effort) == [0.0]
+    assert cv.rudder_from_joint_state(m) == -0.123
+    m.position = [float("nan")]
+    with pytest.raises(ValueError, match="not finite"):
+        cv.rudder_from_joint_state(m)
+    m.name = ["surge"]
+    with pytest.raises(ValueError, match="no joint 'rudder'"):
+        cv.rudder_from_joint_state(m)
+
+
+# ----------------------------------------------------------------------- node policies in-process (no DDS)
+
+def test_policy_registries_list_the_learned_policies():
+    assert LEADER_POLICIES.names() == ["gppo", "los"]
+    assert FOLLOWER_POLICIES.names() == ["forca", "mappo", "mha_mappo"]
+
+
+def test_gppo_node_policy_drives_like_the_in_process_controller():
+    """The node's policy, fed from messages, against GPPOLeaderController on the world itself,
+    for a whole triangle_static episode: to the goal, then the hold."""
+    sc = load_scenario("triangle_static")
+    w_ref, w_ros = World(sc, 1, seed=0), World(sc, 1, seed=0)
+    ctrl = GPPOLeaderController(LEADER_MODEL, w_ref)
+    pol = LEADER_POLICIES.make("gppo", cruise_speed=sc.cruise_speed, goal_radius=sc.goal_radius, vessel_params=VP)
+    still = np.zeros((1, 3))
+    cmds = []
+    for k in range(240):
+        odom, scan = _msgs(w_ros, 0, 0, k)
+        js = cv.joint_state_msg(odom.header.stamp, "leader", w_ros.vessels.rudder[0, 0])
+        got = pol.act(LeaderObservation.from_msgs(odom, scan, w_ros.goal[0], js))
+        want = ctrl(w_ref)[0]
+        np.testing.assert_allclose(got, want, atol=1e-5, err_msg=f"command at step {k}")
+        cmds.append(got)
+        w_ref.step(np.c_[want[None, :1], still], np.c_[want[None, 1:], still])
+        w_ros.step(np.c_[[[got[0]]], still], np.c_[[[got[1]]], still])
+        np.testing.assert_allclose(w_ros.vessels.eta[0, 0, :2], w_ref.vessels.eta[0, 0, :2], atol=1e-5)
+    cmds = np.array(cmds)
+    assert pol.arrived and ctrl.arrived[0] and not w_ros.obs["collided"][0, 0]
+    k_arr = int(np.argmax(np.all(cmds == 0.0, axis=1)))
+    assert 40 < k_arr < 200 and np.all(cmds[k_arr:] == 0.0)  # holds at the goal
+    assert cmds[:k_arr, 1].max() <= sc.cruise_speed + 1e-12 and cmds[:k_arr, 1].max() > 3.0
+    # reset: a new episode starts from zero memory and no hold
+    pol.reset()
+    assert not pol.arrived and pol.steps == 0
+
+
+def test_gppo_node_policy_needs_the_rudder_and_refuses_bad_parameters(tmp_path):
+    from usv_formation.core.params import ParameterError
+
+    pol = LEADER_POLICIES.make("gppo", vessel_params=VP)
+    obs = LeaderObservation(0.0, np.zeros(3), np.zeros(3), np.full(24, 60.0), np.array([100.0, 0.0]))
+    with pytest.raises(ValueError, match="joint_states"):
+        pol.act(obs)
+    with pytest.raises(ParameterError, match=r"parameter 'model'.*no_such\.pt.*does not exist"):
+        LEADER_POLICIES.make("gppo", model=str(tmp_path / "no_such.pt"))
+    with pytest.raises(ParameterError, match="parameter 'speed_limit'"):
+        LEADER_POLICIES.make("gppo", speed_limit=7.0)
+
+
+def _follower_policy(model, fid=1, scenario="triangle_static", name="mha_mappo"):
+    sc = load_scenario(scenario)
+    return FOLLOWER_POLICIES.make(name, offset=follower_offset(sc, fid), formation_params=FP, vessel_params=VP,
+                                  steering=SteeringParams.from_params(FP, VP), control_period=sc.control_period,
+                                  scenario=sc, model=str(model))
+
+
+def test_learned_follower_policy_carries_and_resets_its_memory(follower_model):
+    from usv_formation.learn.policies import FollowerPolicy as LearnedActor
+
+    pol = _follower_policy(follower_model)
+    assert pol.spacing == 20.0 and pol.emergency_distance == EMERGENCY
+    w = World(load_scenario("triangle_static"), 1, seed=0)
+    lead, _ = _msgs(w, 0, 0, 0)
+    odom, scan = _msgs(w, 0, 1, 0)
+    obs = FollowerObservation.from_msgs(odom, scan, lead, cv.joint_state_msg(odom.header.stamp, "follower_1", 0.05))
+    x = pol.observation(obs)
+    ref = LearnedActor(follower_model, n_envs=1, n_followers=1)
+    want = ref.act_unit(x[None, None])[0, 0]
+    first = pol.act(obs)
+    assert first == (pytest.approx(want[0] * VP.action_rudder_max, abs=1e-9),
+                     pytest.approx((want[1] + 1.0) * 2.5, abs=1e-9))
+    second = pol.act(obs)  # the same observation, with memory now
+    assert max(abs(first[0] - second[0]), abs(first[1] - second[1])) > 1e-6
+    pol.reset()
+    assert pol.act(obs) == pytest.approx(first, abs=1e-9)
+    # mappo is registered too and runs the same kind of actor
+    assert isinstance(_follower_policy(follower_model, name="mappo").act(obs)[0], float)
+
+
+def test_learned_follower_policy_refuses_missing_models(tmp_path):
+    from usv_formation.core.params import ParameterError
+
+    with pytest.raises(ParameterError, match=r"parameter 'model'.*nope\.pt.*does not exist"):
+        _follower_policy(tmp_path / "nope.pt")
+    default = shipped_follower_model(3, "mha_mappo")
+    if default.exists():
+        pytest.skip(f"{default} is shipped now")
+    with pytest.raises(ParameterError) as err:
+        _follower_policy("")
+    msg = str(err.value)
+    assert "parameter 'model'" in msg and str(default) in msg and "usv-formation train followers --followers 3" in msg
+
+
+# ----------------------------------------------------------------------- nodes over DDS
+
+def _args(**params):
+    out = ["--ros-args"]
+    for k, v in params.items():
+        out += ["-p", f"{k}:={v}"]
+    return out
+
+
+def _short_scenario(tmp_path, duration: float) -> Path:
+    src = (REPO / "params" / "scenarios" / "triangle_static.yaml").read_text()
+    assert "duration: 120.0" in src
+    path = tmp_path / "triangle_short.yaml"
+    path.write_text(src.replace("duration: 120.0", f"duration: {duration}"))
+    return path
+
+
+def _read_run(bag: Path) -> dict:
+    """{topic: {stamp_ns: rclpy message}} of a recording (one message per topic and stamp)."""
+    import importlib
+
+    out: dict = {}
+    for topic, msgtype, _t, raw, _c in read_bag_raw(bag):
+        pkg, _, name = msgtype.split("/")  # pkg/msg/Name
+        msg = deserialize_message(raw, getattr(importlib.import_module(f"{pkg}.msg"), name))
+        if topic.endswith("/sim/status"):
+            key = json.loads(msg.data)["stamp_ns"]
+        elif hasattr(msg, "header"):
+            key = cv.ns_from_stamp(msg.header.stamp)
+        else:  # /clock, markers
+            continue
+        out.setdefault(topic, {})[key] = msg
+    return out
+
+
+def test_gppo_leader_and_mha_mappo_followers_over_ros(processes, tmp_path, follower_model):
+    """sim_node (lockstep, recording) + leader_node policy:=gppo + three follower_node
+    policy:=mha_mappo, over two episodes.
+
+    - The leader's recorded trajectory equals an in-process engine run of the same scenario and
+      seeds with GPPOLeaderController driving the leader: the virtual leader's lidar and
+      collision check see obstacles and target ships only, never the followers, and every
+      vessel's dynamics are its own, so the followers cannot move its path (core/world.py).
+    - Each follower answered every observation (no misses), and its commands are what its
+      policy gives offline on the recorded messages with the memory cleared where episode 2
+      starts (and not without that reset).
+    """
+    scenario = _short_scenario(tmp_path, 20.0)  # 40 steps per episode
+    bag = tmp_path / "bag"
+    seed, n_steps = 4, 58
+    common = dict(scenario=str(scenario))
+    leader = processes.start("leader", "usv_formation.ros.leader_node", *_args(policy="gppo", **common))
+    followers = [processes.start(f"f{i}", "usv_formation.ros.follower_node",
+                                 *_args(policy="mha_mappo", follower_id=i, model=str(follower_model), **common))
+                 for i in (1, 2, 3)]
+
+    def ready():
+        for name, proc in [("leader", leader)] + [(f"f{i}", p) for i, p in zip((1, 2, 3), followers)]:
+            assert proc.poll() is None, f"{name} exited early:\n{processes.log(name)}"
+        return ("policy 'gppo'" in processes.log("leader")
+                and all("policy 'mha_mappo'" in processes.log(f"f{i}") for i in (1, 2, 3)))
+
+    wait_for(ready, 120.0, what="the policy nodes to load their models")
+    sim = processes.start("sim", "usv_formation.ros.sim_node",
+                          *_args(seed=seed, record=str(bag), max_steps=n_steps, lockstep_timeout_s=5.0, **common))
+    wait_for(lambda: sim.poll() is not None, 240.0, what="the sim to stop after max_steps")
+    assert sim.returncode == 0, processes.log("sim")
+    run = _read_run(bag)
+
+    statuses = [json.loads(m.data) for _, m in sorted(run["/sim/status"].items())]
+    last = statuses[-1]
+    assert last["total_steps"] == n_steps
+    assert last["misses"] == {v: 0 for v in cv.vessel_names(3)}, last
+    assert last["rejected"] == 0 and last["clamped"] == 0, last
+    episode_of = {s["stamp_ns"]: s["episode"] for s in statuses}
+    episodes = sorted(set(episode_of.values()))
+    assert episodes == [1, 2], statuses[-1]
+
+    # every topic of every step went out once, stamped t_k, with the actual rudder angle
+    stamps = sorted(episode_of)
+    final = {max(s for s in stamps if episode_of[s] == ep) for ep in episodes}
+    waited = [s for s in stamps if s not in final]
+    for v in cv.vessel_names(3):
+        for kind in ("odom", "scan", "joint_states"):
+            assert sorted(run[f"/{v}/{kind}"]) == stamps, f"{v}/{kind}"
+        # an answer to every observation the sim waited for (not to an episode's last one, which
+        # the sim does not wait for, nor to the run's last one, which came after it stopped)
+        assert set(waited) <= set(run[f"/{v}/cmd"]), v
+
+    # ---- the leader against the in-process engine, episode by episode
+    sc = load_scenario(str(scenario))
+    worst = 0.0
+    for ep in episodes:
+        ks = [s for s in stamps if episode_of[s] == ep]
+        w = World(sc, 1, seed=seed + ep - 1)
+        ctrl = GPPOLeaderController(LEADER_MODEL, w)
+        for j, s in enumerate(ks):
+            eta, nu = cv.odom_to_state(run["/leader/odom"][s])
+            np.testing.assert_allclose(eta[:2], w.vessels.eta[0, 0, :2], atol=1e-5, err_msg=f"episode {ep} step {j}")
+            worst = max(worst, float(np.abs(eta[:2] - w.vessels.eta[0, 0, :2]).max()))
+            assert abs(math.remainder(eta[2] - w.vessels.eta[0, 0, 2], 2 * math.pi)) < 1e-6
+            np.testing.assert_allclose(nu, w.vessels.nu[0, 0], atol=1e-5)
+            assert cv.rudder_from_joint_state(run["/leader/joint_states"][s]) == pytest.approx(
+                w.vessels.rudder[0, 0], abs=1e-6)
+            cmd = ctrl(w)
+            if s in run["/leader/cmd"]:
+                np.testing.assert_allclose(cv.parse_cmd(run["/leader/cmd"][s]), cmd[0], atol=1e-5)
+            w.step(np.c_[cmd[:, :1], np.zeros((1, 3))], np.c_[cmd[:, 1:], np.zeros((1, 3))])
+    assert "new episode (episode 2): policy reset" in processes.log("leader")
+    moved = np.hypot(*cv.odom_to_state(run["/leader/odom"][stamps[len(waited) // 2]])[0][:2])
+    print(f"leader: {len(stamps)} observations, largest deviation from the engine run {worst:.2e} m "
+          f"(moved {moved:.0f} m by mid-run)")
+
+    # ---- the followers: their commands, replayed offline on the recorded messages
+    ep2 = min(s for s in stamps if episode_of[s] == 2)
+    for i in (1, 2, 3):
+        v = f"follower_{i}"
+        assert "new episode (episode 2): policy reset" in processes.log(f"f{i}"), processes.log(f"f{i}")
+        replay = {}
+        for reset_at_episode_2 in (True, False):
+            pol = _follower_policy(follower_model, fid=i, scenario=str(scenario))
+            out = {}
+            for s in stamps:
+                if s == ep2 and reset_at_episode_2:
+                    pol.reset()
+                obs = FollowerObservation.from_msgs(run[f"/{v}/odom"][s], run[f"/{v}/scan"][s], run["/leader/odom"][s],
+                                                    run[f"/{v}/joint_states"][s])
+                out[s] = pol.act(obs)
+            replay[reset_at_episode_2] = out
+        for s in stamps:
+            if s in waited or s in run[f"/{v}/cmd"]:
+                np.testing.assert_allclose(cv.parse_cmd(run[f"/{v}/cmd"][s]), replay[True][s], atol=1e-6,
+                                           err_msg=f"{v} at {s / 1e9} s (episode {episode_of[s]})")
+        gap = max(abs(replay[True][ep2][0] - replay[False][ep2][0]), abs(replay[True][ep2][1] - replay[False][ep2][1]))
+        print(f"{v}: commands as replayed offline; without the episode-2 reset its first command differs by {gap:.2e}")
+        assert gap > 1e-5, "the memory carried into episode 2 made no difference: the reset check proves nothing"
+
+
+@pytest.fixture
+def probe(ros_env, monkeypatch, tmp_path):
+    """A node in this process on the test's domain, spun in a background thread."""
+    import threading
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN))
+    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
+    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "probe_log"))
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(f"policy_probe_{os.getpid()}", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    th = threading.Thread(target=ex.spin, daemon=True)
+    th.start()
+    try:
+        yield node
+    finally:
+        ex.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        th.join(timeout=5.0)
+
+
+def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):
+    """Odometry, scan, joint state, goal and status of one stamp arrive in any order (DDS orders
+    per topic only): the node answers when the last of them is in, once, with what the policy
+    gives in-process on the same messages, its memory carried from the previous step."""
+    import time
+
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState, LaserScan
+    from std_msgs.msg import String
+
+    from usv_formation.ros.leader_node import CMD_QOS, LATCHED_QOS, OBS_QOS
+
+    proc = processes.start("leader", "usv_formation.ros.leader_node", *_args(policy="gppo", scenario="triangle_static"))
+    pubs = {"odom": probe.create_publisher(Odometry, "leader/odom", OBS_QOS),
+            "scan": probe.create_publisher(LaserScan, "leader/scan", OBS_QOS),
+            "joint_states": probe.create_publisher(JointState, "leader/joint_states", OBS_QOS),
+            "goal": probe.create_publisher(PoseStamped, "leader/goal", LATCHED_QOS),
+            "status": probe.create_publisher(String, "sim/status", LATCHED_QOS)}
+    box = []
+    probe.create_subscription(JointState, "leader/cmd", box.append, CMD_QOS)
+
+    def matched():
+        assert proc.poll() is None, processes.log("leader")
+        return all(p.get_subscription_count() > 0 for p in pubs.values()) and probe.count_publishers("/leader/cmd") > 0
+
+    wait_for(matched, 120.0, what="leader_node policy:=gppo to discover the probe")
+    w = World(load_scenario("triangle_static"), 1, seed=0)
+    ref = LEADER_POLICIES.make("gppo", cruise_speed=4.0, goal_radius=5.0, vessel_params=VP)
+    orders = [["joint_states", "goal", "status", "scan", "odom"], ["odom", "status", "scan", "goal", "joint_states"],
+              ["joint_states", "odom", "status", "scan", "goal"], ["goal", "joint_states", "odom", "scan", "status"]]
+    for k, order in enumerate(orders):
+        odom, scan = _msgs(w, 0, 0, k)
+        st = odom.header.stamp
+        msgs = {"odom": odom, "scan": scan, "joint_states": cv.joint_state_msg(st, "leader", w.vessels.rudder[0, 0]),
+                "goal": cv.goal_msg(st, w.goal[0]),
+                "status": String(data=json.dumps({"stamp_ns": cv.ns_from_stamp(st), "episode": 1}))}
+        want = ref.act(LeaderObservation.from_msgs(odom, scan, w.goal[0], msgs["joint_states"]))
+        for name in order[:-1]:
+            pubs[name].publish(msgs[name])
+        time.sleep(0.5)
+        assert not [m for m in box if cv.ns_from_stamp(m.header.stamp) == cv.ns_from_stamp(st)], \
+            f"answered step {k} before its {order[-1]} arrived"
+        pubs[order[-1]].publish(msgs[order[-1]])
+        cmd = wait_for(lambda: [m for m in box if cv.ns_from_stamp(m.header.stamp) == cv.ns_from_stamp(st)], 10.0,
+                       what=f"leader/cmd of step {k}")
+        assert len(cmd) == 1
+        assert cv.parse_cmd(cmd[0]) == (pytest.approx(want[0], abs=1e-6), pytest.approx(want[1], abs=1e-6))
+        w.step(np.c_[[[want[0]]], np.zeros((1, 3))], np.c_[[[want[1]]], np.zeros((1, 3))])
+    assert w.vessels.rudder[0, 0] != 0.0 and len(box) == len(orders)
+
+
+@pytest.mark.parametrize("module, policy", [("usv_formation.ros.leader_node", "gppo"),
+                                            ("usv_formation.ros.follower_node", "mha_mappo"),
+                                            ("usv_formation.ros.follower_node", "mappo")])
+def test_policy_nodes_refuse_a_missing_model(processes, tmp_path, module, policy):
+    missing = tmp_path / "no_such_model.pt"
+    proc = processes.start("node", module, *_args(policy=policy, model=str(missing), scenario="triangle_static"))
+    rc = proc.wait(timeout=60)
+    log = processes.log("node")
+    assert rc == 2, log
+    assert "parameter 'model'" in log and str(missing) in log, log
