@@ -40,6 +40,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--pretrain", type=int, default=4, help="DAgger iterations from F-ORCA before MAPPO (0: none)")
     ap.add_argument("--target", type=float, default=0.9)
+    ap.add_argument("--also", type=float, nargs="*", default=[0.25, 0.5], help="further thresholds to report")
     ap.add_argument("--eval-episodes", type=int, default=200)
     ap.add_argument("--out", default="out/mha_vs_mappo")
     args = ap.parse_args(argv)
@@ -66,19 +67,25 @@ def main(argv=None) -> int:
                                     n_followers=args.followers, obstacles=args.obstacles,
                                     episodes=args.eval_episodes, seed=900_000 + 1000 * seed)
             runs.append({"critic": critic, "algorithm": cfg.algorithm, "seed": seed, "wall_s": wall,
-                         "steps_to_target": steps_to(hist, args.target), "final_training_success": hist[-1]["success_rate"],
+                         "steps_to_target": steps_to(hist, args.target),
+                         "steps_to": {str(x): steps_to(hist, x) for x in [*args.also, args.target]},
+                         "final_training_success": hist[-1]["success_rate"],
                          "eval_success": ev["success_rate"], "eval_collision": ev["collision_rate"],
                          "curve": [(h["steps"], h["success_rate"]) for h in hist]})
-            print(f"{cfg.algorithm:9s} seed {seed}: steps to {args.target:.0%} {runs[-1]['steps_to_target']}, "
+            print(f"{cfg.algorithm:9s} seed {seed}: steps to " + ", ".join(f"{float(k):.0%} {v}" for k, v in runs[-1]["steps_to"].items())
+                  + ", "
                   f"final training success {hist[-1]['success_rate']:.3f}, eval success {ev['success_rate']:.3f} "
                   f"({wall:.0f} s)", flush=True)
             (out / "summary.json").write_text(json.dumps({"args": vars(args), "runs": runs}, indent=2, default=float))
     _plot(runs, out / "training_success.png", args)
     for critic in ("mha", "concat"):
         rs = [r for r in runs if r["critic"] == critic]
-        reached = [r["steps_to_target"] for r in rs if r["steps_to_target"] is not None]
-        print(f"{rs[0]['algorithm']:9s}: reached {args.target:.0%} in {len(reached)}/{len(rs)} seeds"
-              + (f" (median {int(np.median(reached))} steps)" if reached else "")
+        parts = []
+        for x in [*args.also, args.target]:
+            reached = [r["steps_to"][str(x)] for r in rs if r["steps_to"][str(x)] is not None]
+            parts.append(f"{x:.0%} in {len(reached)}/{len(rs)} seeds"
+                         + (f" (median {int(np.median(reached))} steps)" if reached else ""))
+        print(f"{rs[0]['algorithm']:9s}: reached " + "; ".join(parts)
               + f"; final training success {np.mean([r['final_training_success'] for r in rs]):.3f}"
               f", eval success {np.mean([r['eval_success'] for r in rs]):.3f} (mean over seeds)")
     print(f"wrote {out / 'summary.json'} and {out / 'training_success.png'}")

@@ -193,6 +193,7 @@ def test_lockstep_waits_for_all_and_matches_engine(processes, ns, make_agent):
     assert st["misses"] == {v: 0 for v in VESSELS}
     assert st["stale"] == 0 and st["rejected"] == 0 and st["clamped"] == 0
     assert st["episode"] == 1 and st["seed"] == 7 and st["outcome"] == "running"
+    assert st["collided"] == []
     assert st["stamp_ns"] == st["total_steps"] * DT_NS
 
     # every vessel's odometry at every step, stamped t_k = k * dt, equal to the engine's

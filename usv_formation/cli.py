@@ -45,7 +45,7 @@ def _cmd_ros_run(args) -> int:
     from .ros.launch import run_ros_scenario
 
     s = run_ros_scenario(args.scenario, args.out, seed=args.seed, disturbance=args.disturbance or "",
-                         timeout_s=args.timeout)
+                         timeout_s=args.timeout, leader_policy=args.leader_policy, follower_policy=args.follower_policy)
     _print_summary(s)
     print(f"  bag: {s['bag']} (MCAP, rosbag2 version 9; replay with `replay_node --ros-args -p bag:={s['bag']}`)")
     print(f"  wrote {s['plot']} and {Path(args.out) / 'summary.json'} (wall time {s['wall_time_s']:.1f} s)")
@@ -205,6 +205,9 @@ def main(argv=None) -> int:
     rr.add_argument("--disturbance", choices=["calm", "verification"], default=None)
     rr.add_argument("--out", default="out/ros_run")
     rr.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds")
+    rr.add_argument("--leader-policy", choices=["los", "gppo"], default="los", help="leader_node policy")
+    rr.add_argument("--follower-policy", choices=["forca", "mha_mappo", "mappo"], default="forca",
+                    help="follower_node policy")
     rr.add_argument("--require-success", action="store_true", help="exit 1 unless the episode succeeds")
     rr.set_defaults(func=_cmd_ros_run)
     t = sub.add_parser("train", help="train a policy in-process on the batched engine")

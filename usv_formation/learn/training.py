@@ -57,7 +57,7 @@ def train_loop(trainer, name: str, progress: bool, checkpoint, checkpoint_every:
             buf = trainer.collect()
             stats = trainer.update(buf)
             rec = trainer.recent()
-            row = {"steps": trainer.steps, "wall_s": time.time() - t0, **rec, **stats}
+            row = {"steps": trainer.steps, "wall_s": time.time() - t0, "obstacles": cfg.n_dynamic_obstacles, **rec, **stats}
             trainer.history.append(row)
             bar.update(cfg.rollout_steps * cfg.n_envs)
             bar.set_postfix(ep=rec["episodes"], success=f"{rec['success_rate']:.2f}", ret=f"{rec['return']:.0f}")

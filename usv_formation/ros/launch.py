@@ -44,8 +44,11 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
 
 
 def run_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, disturbance: str = "",
-                     timeout_s: float = 600.0, echo=print) -> dict:
-    """Run ``scenario`` as ROS processes; returns the summary computed from the recorded bag."""
+                     timeout_s: float = 600.0, echo=print, leader_policy: str = "los",
+                     follower_policy: str = "forca") -> dict:
+    """Run ``scenario`` as ROS processes; returns the summary computed from the recorded bag.
+    ``leader_policy`` / ``follower_policy`` are the nodes' ``policy`` parameters (learned ones
+    load the shipped models)."""
     from .bag_reader import trajectory_from_bag
     from ..plots import plot_run
 
@@ -77,10 +80,10 @@ def run_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, distu
     t0 = time.monotonic()
     try:
         # the agents first, so that they are listening when the first observation goes out
-        procs.append(start("leader_node", "usv_formation.ros.leader_node", {"scenario": scen_arg}))
+        procs.append(start("leader_node", "usv_formation.ros.leader_node", {"scenario": scen_arg, "policy": leader_policy}))
         for i in range(1, sc.n_followers + 1):
             procs.append(start(f"follower_node_{i}", "usv_formation.ros.follower_node",
-                               {"follower_id": i, "scenario": scen_arg}))
+                               {"follower_id": i, "scenario": scen_arg, "policy": follower_policy}))
         sim_params = {"scenario": scen_arg, "seed": seed, "mode": "lockstep", "record": str(bag),
                       "stop_at_episode_end": "true"}
         if disturbance:
@@ -105,8 +108,8 @@ def run_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, distu
     traj = trajectory_from_bag(bag, sc)
     summary = summarize(traj)
     summary.update({"seed": seed, "disturbance": disturbance or sc.disturbance, "bag": str(bag),
-                    "wall_time_s": wall, "controllers": {"leader": "leader_node policy:=los",
-                                                         "followers": "follower_node policy:=forca"},
+                    "wall_time_s": wall, "controllers": {"leader": f"leader_node policy:={leader_policy}",
+                                                         "followers": f"follower_node policy:={follower_policy}"},
                     "processes": [n for n, _ in procs]})
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     summary["plot"] = str(plot_run(traj, out / f"{sc.name}.png", title=f"{sc.name} over ROS 2 ({traj.outcome}, {summary['time_s']:.1f} s)"))

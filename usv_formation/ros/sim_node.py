@@ -365,6 +365,8 @@ class SimNode(Node):
             "dead": [v for v, c in zip(self.vessels, self.consecutive) if c >= self.dead_after],
             "rejected": self.n_rejected, "stale": self.n_stale, "clamped": self.n_clamped,
             "waiting_for_agents": self.waiting, "step_ms": round(self.step_ms, 3),
+            # which vessels are in collision now (a trainer puts eq. 22's penalty on the right one)
+            "collided": [v for v, c in zip(self.vessels, self.world.obs["collided"][0]) if c],
         }
 
     def _publish_status(self, record: bool = True) -> None:

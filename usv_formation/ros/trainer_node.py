@@ -81,7 +81,8 @@ arena and do not touch the leader).
 
 Followers (eqs. 18-23, :func:`usv_formation.core.rewards.follower_reward`, ``rewards.follower``):
 the own formation error from ``formation/expected`` and the odometry (as the engine's), the
-actual speed from the odometry's twist, ``d_m`` from the follower's scan, collision as above
+actual speed from the odometry's twist, ``d_m`` from the follower's scan (which includes the
+other USVs; the engine's task measures d_m to obstacles only, a second difference), collision as above
 (per follower: the ``collided`` list, else nearest return within two vessel radii), and an
 episode ends when the sim's does (success = leader arrived and formation within ``max_error``,
 collision of any vessel, time-out: the same rule as
