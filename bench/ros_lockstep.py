@@ -142,10 +142,10 @@ def run_ours(env, log_dir: Path, steps: int, warmup: int, scenario: str, tag: st
         sim_cmd = ["-m", "cProfile", "-o", str(profile_dir / f"{tag}_sim.prof"), *sim_cmd]
     with ProcessGroup(env, log_dir) as pg:
         pg.start_py(f"{tag}_leader", *mod("usv_formation.ros.leader_node"), "--ros-args", *ns_args,
-                    "-p", f"scenario:={scenario}")
+                    "-p", f"scenario:={scenario}", "-p", "policy:=los")
         for i in range(1, 7):
             pg.start_py(f"{tag}_follower{i}", *mod("usv_formation.ros.follower_node"), "--ros-args", *ns_args,
-                        "-p", f"follower_id:={i}", "-p", f"scenario:={scenario}")
+                        "-p", f"follower_id:={i}", "-p", f"scenario:={scenario}", "-p", "policy:=forca")
         if py_spy:
             sim = pg.start(f"{tag}_sim", [py_spy, "record", "--format", "raw", "--rate", "250", "--nonblocking",
                                           "-o", str(log_dir / f"{tag}_sim.pyspy.txt"), "--", sys.executable, *sim_cmd])

@@ -203,10 +203,11 @@ def run(args) -> int:
     cpu: dict[str, float | None] = {}
     pg = ProcessGroup(env, log_dir)
     try:
-        pg.start_py("leader", "-m", "usv_formation.ros.leader_node", "--ros-args", *ns_args, "-p", f"scenario:={scen}")
+        pg.start_py("leader", "-m", "usv_formation.ros.leader_node", "--ros-args", *ns_args, "-p", f"scenario:={scen}",
+                    "-p", "policy:=los")
         for i in range(1, 7):
             pg.start_py(f"follower{i}", "-m", "usv_formation.ros.follower_node", "--ros-args", *ns_args,
-                        "-p", f"follower_id:={i}", "-p", f"scenario:={scen}")
+                        "-p", f"follower_id:={i}", "-p", f"scenario:={scen}", "-p", "policy:=forca")
         observer = pg.start_py("observer", str(Path(__file__).resolve()), "observe", "--ns", ns,
                                "--seconds", str(run_s + args.warmup_s + 60), "--out", str(obs_out))
         time.sleep(args.settle_s)  # let the agents and the observer start (imports, discovery)

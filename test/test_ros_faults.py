@@ -29,10 +29,10 @@ def _statuses(bag):
 def test_killed_follower_is_counted_and_a_restarted_one_takes_over(processes, tmp_path):
     bag = tmp_path / "bag"
     sc = "triangle_static"
-    _node(processes, "leader", "usv_formation.ros.leader_node", scenario=sc)
-    f2 = _node(processes, "f2", "usv_formation.ros.follower_node", follower_id=2, scenario=sc)
+    _node(processes, "leader", "usv_formation.ros.leader_node", scenario=sc, policy="los")
+    f2 = _node(processes, "f2", "usv_formation.ros.follower_node", follower_id=2, scenario=sc, policy="forca")
     for i in (1, 3):
-        _node(processes, f"f{i}", "usv_formation.ros.follower_node", follower_id=i, scenario=sc)
+        _node(processes, f"f{i}", "usv_formation.ros.follower_node", follower_id=i, scenario=sc, policy="forca")
     sim = _node(processes, "sim", "usv_formation.ros.sim_node", scenario=sc, mode="lockstep", record=str(bag),
                 lockstep_timeout_s=0.3, dead_after_misses=3, dead_agent_policy="stop", max_steps=1200)
     # (episodes follow one another until max_steps, so the run outlasts the outage)
@@ -41,7 +41,7 @@ def test_killed_follower_is_counted_and_a_restarted_one_takes_over(processes, tm
     time.sleep(3.0)
     processes.stop(f2, sig=signal.SIGKILL)
     time.sleep(3.0)
-    f2b = _node(processes, "f2b", "usv_formation.ros.follower_node", follower_id=2, scenario=sc)
+    f2b = _node(processes, "f2b", "usv_formation.ros.follower_node", follower_id=2, scenario=sc, policy="forca")
     sim.wait(timeout=180)
     assert sim.returncode == 0, processes.log("sim")
     assert f2b.poll() is None  # the restarted node was still serving

@@ -297,7 +297,7 @@ def test_leader_node_answers_with_the_stamp_and_turns_toward_the_goal(processes,
 
 def test_follower_node_answers_with_the_stamp_and_heads_for_its_expected_position(processes, probe):
     proc = processes.start("follower", "usv_formation.ros.follower_node", "--ros-args", "-p", "follower_id:=2",
-                           "-p", "offset_distance:=20.0", "-p", "offset_angle_deg:=90.0")
+                           "-p", "policy:=forca", "-p", "offset_distance:=20.0", "-p", "offset_angle_deg:=90.0")
     p_odom = probe.create_publisher(Odometry, "follower_2/odom", OBS_QOS)
     p_scan = probe.create_publisher(LaserScan, "follower_2/scan", OBS_QOS)
     p_lead = probe.create_publisher(Odometry, "leader/odom", OBS_QOS)
