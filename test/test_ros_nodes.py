@@ -470,12 +470,25 @@ def _play(processes, probe, bag, name, *params, expect=None, timeout=20.0):
 
 def test_replay_node_replays_in_order_at_the_recorded_timing(processes, probe, tmp_path):
     bag, items = _replay_bag(tmp_path)
-    want_odom = [serialize_message(m) for tp, m, _ in items if tp == "/leader/odom"]
-    want_clock = [serialize_message(m) for tp, m, _ in items if tp == "/clock"]
+    # the bytes as stored in the bag: serialising the same message again need not give the same
+    # bytes (CDR alignment padding is not guaranteed to be zeroed), so compare with the bag's own
+    from usv_formation.ros.bag_reader import read_bag_raw
+
+    stored = list(read_bag_raw(bag))
+    want_odom = [raw for tp, _, _, raw, _ in stored if tp == "/leader/odom"]
+    want_clock = [raw for tp, _, _, raw, _ in stored if tp == "/clock"]
+    assert len(want_odom) == len(want_clock) == 10
     spans = {}
     for rate in (1.0, 2.0):
         odom, clock = _play(processes, probe, bag, f"replay_{rate}", f"rate:={rate}", expect=10)
-        assert [bytes(m) for _, m in odom] == want_odom
+        got = [bytes(m) for _, m in odom]
+        if got != want_odom:  # say how they differ: count, and the first differing message decoded
+            from rclpy.serialization import deserialize_message
+
+            i = next((k for k, (a, b) in enumerate(zip(got, want_odom)) if a != b), min(len(got), len(want_odom)))
+            show = [deserialize_message(x[i], Odometry) if i < len(x) else None for x in (got, want_odom)]
+            pytest.fail(f"replayed {len(got)} odometry messages, want {len(want_odom)}; first difference at {i}: "
+                        f"got {show[0]}, want {show[1]}")
         assert [bytes(m) for _, m in clock] == want_clock
         arrivals = np.array([t for t, _ in odom])
         gaps = np.diff(arrivals)
@@ -491,7 +504,9 @@ def test_replay_node_replays_in_order_at_the_recorded_timing(processes, probe, t
 
 def test_replay_node_start_offset_and_loop(processes, probe, tmp_path):
     bag, items = _replay_bag(tmp_path)
-    want_odom = [serialize_message(m) for tp, m, _ in items if tp == "/leader/odom"]
+    from usv_formation.ros.bag_reader import read_bag_raw
+
+    want_odom = [raw for tp, _, _, raw, _ in read_bag_raw(bag) if tp == "/leader/odom"]
     # start 0.6 s into the bag: the first four steps (0, 0.15, 0.3, 0.45 s) are skipped
     odom, clock = _play(processes, probe, bag, "offset", "start_offset_s:=0.6", "rate:=4.0", expect=6)
     time.sleep(0.3)

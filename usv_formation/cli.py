@@ -205,9 +205,10 @@ def main(argv=None) -> int:
     rr.add_argument("--disturbance", choices=["calm", "verification"], default=None)
     rr.add_argument("--out", default="out/ros_run")
     rr.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds")
-    rr.add_argument("--leader-policy", choices=["los", "gppo"], default="los", help="leader_node policy")
-    rr.add_argument("--follower-policy", choices=["forca", "mha_mappo", "mappo"], default="forca",
-                    help="follower_node policy")
+    rr.add_argument("--leader-policy", choices=["gppo", "los"], default="gppo",
+                    help="leader_node policy (default: the shipped G-PPO leader)")
+    rr.add_argument("--follower-policy", choices=["mha_mappo", "mappo", "forca"], default="mha_mappo",
+                    help="follower_node policy (default: the shipped MHA-MAPPO followers for the scenario's count)")
     rr.add_argument("--require-success", action="store_true", help="exit 1 unless the episode succeeds")
     rr.set_defaults(func=_cmd_ros_run)
     t = sub.add_parser("train", help="train a policy in-process on the batched engine")

@@ -53,7 +53,7 @@ that the engine's F-ORCA avoids, since a lidar return has no velocity.
 Parameters:
 
 - ``follower_id`` (int >= 1, default 1): which follower this node drives.
-- ``policy`` (string, ``forca``): from :data:`FOLLOWER_POLICIES`: ``forca`` (above),
+- ``policy`` (string, ``mha_mappo``: the shipped model for the scenario's follower count): from :data:`FOLLOWER_POLICIES`: ``forca`` (above),
   ``mha_mappo`` or ``mappo``: the trained followers' shared actor
   (:class:`LearnedFollowerPolicy`: the 36 training features, with the expected position and
   ORCA's v_new from the own lidar as in step 3 above, tie-break off). Another policy plugs in
@@ -446,7 +446,7 @@ class FollowerNode(Node):
         fid = declare(self, "follower_id", 1, int, "follower index, 1..F")
         if fid < 1:
             raise ParameterError(f"parameter 'follower_id' must be an integer >= 1, got {fid}")
-        policy_name = declare(self, "policy", "forca", str, f"follower policy, one of {FOLLOWER_POLICIES.names()}")
+        policy_name = declare(self, "policy", "mha_mappo", str, f"follower policy, one of {FOLLOWER_POLICIES.names()}")
         if policy_name not in FOLLOWER_POLICIES:
             FOLLOWER_POLICIES.make(policy_name)
         sc = load_scenario_param(self)

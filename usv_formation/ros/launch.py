@@ -44,8 +44,8 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
 
 
 def run_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, disturbance: str = "",
-                     timeout_s: float = 600.0, echo=print, leader_policy: str = "los",
-                     follower_policy: str = "forca") -> dict:
+                     timeout_s: float = 600.0, echo=print, leader_policy: str = "gppo",
+                     follower_policy: str = "mha_mappo") -> dict:
     """Run ``scenario`` as ROS processes; returns the summary computed from the recorded bag.
     ``leader_policy`` / ``follower_policy`` are the nodes' ``policy`` parameters (learned ones
     load the shipped models)."""

@@ -29,7 +29,7 @@ stream) or when a goal at a new position arrives.
 
 Parameters:
 
-- ``policy`` (string, ``los``): the decision maker, from :data:`LEADER_POLICIES`:
+- ``policy`` (string, ``gppo``: the shipped G-PPO leader): the decision maker, from :data:`LEADER_POLICIES`:
   ``los``: line-of-sight waypoint guidance (:func:`usv_formation.core.controllers.los_command`);
   ``gppo``: the trained G-PPO leader (:class:`GPPOPolicy`), which behaves as
   :class:`usv_formation.learn.policies.GPPOLeaderController` does in-process: GRU memory
@@ -473,7 +473,7 @@ def load_scenario_param(node: Node) -> Scenario | None:
 class LeaderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("leader_node", **kwargs)
-        policy_name = declare(self, "policy", "los", str, f"leader policy, one of {LEADER_POLICIES.names()}")
+        policy_name = declare(self, "policy", "gppo", str, f"leader policy, one of {LEADER_POLICIES.names()}")
         if policy_name not in LEADER_POLICIES:  # before loading anything else: fail fast and clearly
             LEADER_POLICIES.make(policy_name)
         self.scenario = load_scenario_param(self)
