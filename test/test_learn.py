@@ -120,10 +120,11 @@ def test_resume_continues_steps_and_optimiser(tmp_path):
     assert (tmp_path / "m.train_state.pt").exists()
     side = json.loads((tmp_path / "m.json").read_text())
     assert side["algorithm"] == "MHA-MAPPO" and side["steps"] == 64
-    tr2 = MAPPOTrainer(small_cfg(total_steps=128))
+    tr2 = MAPPOTrainer(small_cfg(total_steps=128, actor_lr=1e-4, critic_lr=2e-4))
     tr2.resume(tmp_path / "m.pt")
     assert tr2.steps == 64 and len(tr2.history) == 1
     assert tr2.opt.state_dict()["state"]  # Adam moments came back
+    assert [g["lr"] for g in tr2.opt.param_groups] == [1e-4, 2e-4]  # the new run's rates, not the saved ones
     hist = tr2.train(progress=False, checkpoint=tmp_path / "m.pt", checkpoint_every=1)
     assert [h["steps"] for h in hist] == [64, 128]
 

@@ -35,6 +35,9 @@ def load_training_state(trainer, path: str | Path) -> None:
     trainer.model.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
     st = torch.load(state_file, map_location="cpu", weights_only=False)
     trainer.opt.load_state_dict(st["optimizer"])
+    # the learning rates are the config's (so a resumed run can change them), not the saved ones
+    for group, lr in zip(trainer.opt.param_groups, (trainer.cfg.actor_lr, trainer.cfg.critic_lr)):
+        group["lr"] = lr
     trainer.steps = int(st["steps"])
     trainer.history = list(st["history"])
     trainer.episodes = list(st["episodes"])
