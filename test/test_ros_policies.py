@@ -248,14 +248,16 @@ def test_learned_follower_policy_carries_and_resets_its_memory(follower_model):
     assert isinstance(_follower_policy(follower_model, name="mappo").act(obs)[0], float)
 
 
-def test_learned_follower_policy_refuses_missing_models(tmp_path):
+def test_learned_follower_policy_refuses_missing_models(tmp_path, monkeypatch):
     from usv_formation.core.params import ParameterError
+    from usv_formation.learn import policies
 
     with pytest.raises(ParameterError, match=r"parameter 'model'.*nope\.pt.*does not exist"):
         _follower_policy(tmp_path / "nope.pt")
+    # an installation without the model for this follower count: models looked up in an empty folder
+    monkeypatch.setattr(policies, "MODELS_DIR", tmp_path / "models")
     default = shipped_follower_model(3, "mha_mappo")
-    if default.exists():
-        pytest.skip(f"{default} is shipped now")
+    assert not default.exists()
     with pytest.raises(ParameterError) as err:
         _follower_policy("")
     msg = str(err.value)
