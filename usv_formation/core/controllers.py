@@ -118,13 +118,19 @@ def los_command(eta, nu, target_xy, goal_xy, cruise_speed, goal_radius, steering
     return rudder, speed
 
 
-def forca_command(eta, nu, v_new, chi, steering: SteeringParams, stop_speed: float = 0.15):
+def forca_command(eta, nu, v_new, chi, steering: SteeringParams, stop_speed: float = 0.15,
+                  turn_speed_fraction: float = 0.4):
     """F-ORCA follower command: track the ORCA velocity ``v_new`` (map frame, m/s).
 
     The heading sought is the direction of ``v_new``, or the formation's path direction
     ``chi`` when ``|v_new| <= stop_speed`` (nearly at rest: align with the formation instead
-    of chasing noise); the speed is ``|v_new|`` times the cosine of the heading error (not
-    below 0), or 0 when at rest. Returns ``(rudder, speed)`` with the shape of ``eta[..., 0]``.
+    of chasing noise); the speed is ``|v_new|`` times the cosine of the heading error, but not
+    below ``turn_speed_fraction`` x ``|v_new|``, or 0 when at rest. The floor is there because
+    an underactuated hull turns only while it makes way: with the plain cosine (floored at 0) a
+    follower whose target lay more than 90 deg off its bow stopped, and a stopped hull's rudder
+    does nothing, so it stayed stopped (measured: learned followers imitating that were run
+    down by crossing obstacles while stopped 40-75 m from their places).
+    Returns ``(rudder, speed)`` with the shape of ``eta[..., 0]``.
     """
     eta = np.asarray(eta, dtype=float)
     nu = np.asarray(nu, dtype=float)
@@ -132,7 +138,7 @@ def forca_command(eta, nu, v_new, chi, steering: SteeringParams, stop_speed: flo
     speed = np.hypot(v_new[..., 0], v_new[..., 1])
     psi_d = np.where(speed > stop_speed, np.arctan2(v_new[..., 1], v_new[..., 0]), chi)
     rudder, err = heading_rudder(eta[..., 2], nu[..., 2], psi_d, steering)
-    cmd_speed = np.where(speed > stop_speed, speed * np.maximum(0.0, np.cos(err)), 0.0)
+    cmd_speed = np.where(speed > stop_speed, speed * np.maximum(turn_speed_fraction, np.cos(err)), 0.0)
     return rudder, np.clip(cmd_speed, 0.0, steering.max_speed)
 
 
