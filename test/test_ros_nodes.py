@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import threading
 import time
 from pathlib import Path
 
@@ -19,9 +18,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
@@ -30,7 +27,7 @@ from std_msgs.msg import String  # noqa: E402
 from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
-from conftest import wait_for  # noqa: E402
+from conftest import ros_probe, wait_for  # noqa: E402
 from usv_formation.core.controllers import FORCAFollowers, LOSLeader, SteeringParams  # noqa: E402
 from usv_formation.core.params import ParameterError  # noqa: E402
 from usv_formation.core.rollout import summarize  # noqa: E402
@@ -62,24 +59,8 @@ def ros_env(ros_env):
 @pytest.fixture
 def probe(ros_env, monkeypatch, tmp_path):
     """A node in this process on the test's domain, spun in a background thread."""
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN))
-    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
-    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "probe_log"))
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(f"test_probe_{os.getpid()}", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    th = threading.Thread(target=ex.spin, daemon=True)
-    th.start()
-    try:
+    with ros_probe(DOMAIN, monkeypatch, tmp_path, "test_probe") as node:
         yield node
-    finally:
-        ex.shutdown(timeout_sec=2.0)
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
-        th.join(timeout=5.0)
 
 
 class Inbox(list):

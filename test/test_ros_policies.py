@@ -23,7 +23,7 @@ torch = pytest.importorskip("torch")
 
 from rclpy.serialization import deserialize_message  # noqa: E402
 
-from conftest import wait_for  # noqa: E402
+from conftest import ros_probe, wait_for  # noqa: E402
 from usv_formation.core.controllers import SteeringParams  # noqa: E402
 from usv_formation.core.rewards import load_reward_params  # noqa: E402
 from usv_formation.core.scenario import load_scenario  # noqa: E402
@@ -405,29 +405,8 @@ def test_gppo_leader_and_mha_mappo_followers_over_ros(processes, tmp_path, follo
 @pytest.fixture
 def probe(ros_env, monkeypatch, tmp_path):
     """A node in this process on the test's domain, spun in a background thread."""
-    import threading
-
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN))
-    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
-    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "probe_log"))
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(f"policy_probe_{os.getpid()}", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    th = threading.Thread(target=ex.spin, daemon=True)
-    th.start()
-    try:
+    with ros_probe(DOMAIN, monkeypatch, tmp_path, "policy_probe") as node:
         yield node
-    finally:
-        ex.shutdown(timeout_sec=2.0)
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
-        th.join(timeout=5.0)
 
 
 def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -20,11 +19,9 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 torch = pytest.importorskip("torch")
 
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from conftest import wait_for  # noqa: E402
+from conftest import ros_probe, wait_for  # noqa: E402
 from usv_formation.core.gym_env import unit_to_command  # noqa: E402
 from usv_formation.core.rewards import load_reward_params  # noqa: E402
 from usv_formation.core.tasks import LEADER_OBS, LeaderTask  # noqa: E402
@@ -82,24 +79,8 @@ def ros_env(ros_env):
 @pytest.fixture
 def probe(ros_env, monkeypatch, tmp_path):
     """A node in this process on the test's domain, spun in a background thread."""
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN))
-    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
-    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "probe_log"))
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(f"trainer_test_probe_{os.getpid()}", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    th = threading.Thread(target=ex.spin, daemon=True)
-    th.start()
-    try:
+    with ros_probe(DOMAIN, monkeypatch, tmp_path, "trainer_test_probe") as node:
         yield node
-    finally:
-        ex.shutdown(timeout_sec=2.0)
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
-        th.join(timeout=5.0)
 
 
 def _args(ns: str | None = None, **params) -> list[str]:

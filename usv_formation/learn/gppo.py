@@ -14,7 +14,6 @@ with gamma = 0.95 the missing tail is worth less than 1e-4 of a reward 200 steps
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -26,7 +25,7 @@ from ..core.rewards import load_reward_params
 from ..core.tasks import LEADER_OBS, LeaderTask
 from .networks import GRUActorCritic
 from .ppo_losses import clipped_surrogate
-from .training import load_training_state, save_training_state, train_loop
+from .training import load_training_state, recent_episodes, save_training_state, train_loop
 
 
 @dataclass
@@ -165,13 +164,7 @@ class GPPOTrainer:
 
     # ------------------------------------------------------------------ loop
     def recent(self, n: int = 200) -> dict:
-        ep = self.episodes[-n:]
-        if not ep:
-            return {"episodes": 0, "success_rate": float("nan"), "return": float("nan")}
-        return {"episodes": len(self.episodes), "success_rate": float(np.mean([e["success"] for e in ep])),
-                "collision_rate": float(np.mean([e["collision"] for e in ep])),
-                "return": float(np.mean([e["return"] for e in ep])),
-                "time": float(np.mean([e["time"] for e in ep if e["success"]] or [math.nan]))}
+        return recent_episodes(self.episodes, n)
 
     def train(self, progress=True, checkpoint: str | Path | None = None, checkpoint_every: int = 20,
               tensorboard: str | Path | None = None) -> list[dict]:

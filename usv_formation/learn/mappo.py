@@ -17,7 +17,6 @@ An episode ends for all followers together (success, any collision, or time out)
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -31,7 +30,7 @@ from ..core.tasks import FOLLOWER_OBS, FormationTask
 from .networks import GaussianGRUActor, make_critic
 from .policies import GPPOLeaderController, shipped_model
 from .ppo_losses import clipped_surrogate, clipped_value_loss
-from .training import load_training_state, save_training_state, train_loop
+from .training import load_training_state, recent_episodes, save_training_state, train_loop
 
 
 @dataclass
@@ -215,13 +214,7 @@ class MAPPOTrainer:
 
     # ------------------------------------------------------------------ loop
     def recent(self, n: int = 200) -> dict:
-        ep = self.episodes[-n:]
-        if not ep:
-            return {"episodes": 0, "success_rate": float("nan"), "return": float("nan")}
-        return {"episodes": len(self.episodes), "success_rate": float(np.mean([e["success"] for e in ep])),
-                "collision_rate": float(np.mean([e["collision"] for e in ep])),
-                "return": float(np.mean([e["return"] for e in ep])),
-                "time": float(np.mean([e["time"] for e in ep if e["success"]] or [math.nan]))}
+        return recent_episodes(self.episodes, n)
 
     def pretrain(self, progress: bool = True) -> None:
         """DAgger from F-ORCA (``learn.imitation``), once, before the first MAPPO update."""

@@ -9,10 +9,23 @@ A trainer provides ``cfg.total_steps``, ``cfg.rollout_steps``, ``cfg.n_envs``, `
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
+
+
+def recent_episodes(episodes: list[dict], n: int = 200) -> dict:
+    """Success, collision rate, return and navigation time (successes only) of the last ``n`` episodes."""
+    ep = episodes[-n:]
+    if not ep:
+        return {"episodes": 0, "success_rate": float("nan"), "return": float("nan")}
+    return {"episodes": len(episodes), "success_rate": float(np.mean([e["success"] for e in ep])),
+            "collision_rate": float(np.mean([e["collision"] for e in ep])),
+            "return": float(np.mean([e["return"] for e in ep])),
+            "time": float(np.mean([e["time"] for e in ep if e["success"]] or [math.nan]))}
 
 
 def training_state_path(path: str | Path) -> Path:
