@@ -123,6 +123,7 @@ def test_resume_continues_steps_and_optimiser(tmp_path):
     tr2 = MAPPOTrainer(small_cfg(total_steps=128, actor_lr=1e-4, critic_lr=2e-4))
     tr2.resume(tmp_path / "m.pt")
     assert tr2.steps == 64 and len(tr2.history) == 1
+    assert len(tr2.episodes) == len(tr.episodes)  # the episode count goes on from where it was
     assert tr2.opt.state_dict()["state"]  # Adam moments came back
     assert [g["lr"] for g in tr2.opt.param_groups] == [1e-4, 2e-4]  # the new run's rates, not the saved ones
     hist = tr2.train(progress=False, checkpoint=tmp_path / "m.pt", checkpoint_every=1)

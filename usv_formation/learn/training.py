@@ -35,7 +35,7 @@ def training_state_path(path: str | Path) -> Path:
 def save_training_state(trainer, path: str | Path) -> None:
     """Optimiser, counters and torch RNG next to the checkpoint, so ``resume`` continues the run."""
     torch.save({"optimizer": trainer.opt.state_dict(), "steps": trainer.steps, "history": trainer.history,
-                "episodes": trainer.episodes[-1000:], "torch_rng": torch.get_rng_state()},
+                "episodes": trainer.episodes, "torch_rng": torch.get_rng_state()},
                training_state_path(path))
 
 
