@@ -215,3 +215,12 @@ def test_trained_leader_drives_the_formation_task_and_holds_at_its_goal():
     assert np.all(cmds[arrived] == 0.0)  # then holds there
     speed_after = np.array([task.world.vessels.nu[e, 0, 0] for e in np.flatnonzero(arrived[-1])])
     assert np.all(np.abs(speed_after) < 0.5)
+
+
+def test_cli_refuses_bad_training_and_evaluation_input(capsys):
+    from usv_formation.cli import main
+
+    assert main(["train", "followers", "--followers", "1", "--steps", "10"]) == 2
+    assert "n_followers must be >= 2" in capsys.readouterr().err
+    assert main(["evaluate", "--policy", "mha_mappo", "--followers", "5", "--obstacles", "1", "--episodes", "2"]) == 2
+    assert "mha_mappo_5_followers.pt does not exist" in capsys.readouterr().err

@@ -1,8 +1,14 @@
 """The ``usv-formation`` command.
 
     usv-formation run --scenario triangle_static --out out/demo   simulate one episode (engine, classical controllers)
-    usv-formation ros-run --scenario triangle_static --out out/demo  the same as ROS 2 processes, recorded to a bag
+    usv-formation ros-run --scenario triangle_static --out out/demo  as ROS 2 processes (shipped models), recorded to a bag
     usv-formation scenarios                                       list the shipped scenarios
+    usv-formation train leader --obstacles 10 --steps 4000000     G-PPO for the virtual leader
+    usv-formation train followers --followers 6 --obstacles 5     MHA-MAPPO (--algorithm mappo: MAPPO)
+    usv-formation evaluate --policy gppo --obstacles 1-10         success, time, reward on fresh seeds
+    usv-formation evaluate --policy mha_mappo --followers 6 --obstacles 5,10
+
+Learned policies default to the models shipped in usv_formation/models (docs/learning.md).
 """
 
 from __future__ import annotations
@@ -253,7 +259,7 @@ def main(argv=None) -> int:
 
     try:
         return args.func(args)
-    except ParameterError as exc:
+    except (ParameterError, ValueError, FileNotFoundError) as exc:
         print(f"usv-formation: error: {exc}", file=sys.stderr)
         return 2
 
