@@ -58,8 +58,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -88,6 +86,7 @@ from ..core.rewards import load_reward_params
 from ..core.scenario import load_scenario
 from ..core.world import World
 from . import convert as cv
+from .shutdown import StopRequest, single_numba_thread
 
 MODES = ("lockstep", "realtime")
 POLICIES = ("hold", "stop")
@@ -627,39 +626,24 @@ class SimNode(Node):
                                    f"({sum(self.recorder.counts.values())} messages)")
 
 
-_stop = {"requested": False, "guard": None}
-
-
-def _on_signal(signum, frame):  # runs in the main thread between bytecodes: only set flags
-    _stop["requested"] = True
-    g = _stop["guard"]
-    if g is not None:
-        try:
-            g.trigger()
-        except Exception:  # pragma: no cover
-            pass
+_stop = StopRequest()
 
 
 def main(args=None) -> int:
     """Console script ``sim_node``; returns the exit status (0 clean, 2 bad parameters)."""
     # Own SIGINT/SIGTERM handlers that only set a flag: the loop then ends, the bag is closed
     # and metadata.yaml written; no KeyboardInterrupt can land in the middle of a bag write.
-    if "NUMBA_NUM_THREADS" not in os.environ:
-        # one world of a few vessels: numba's parallel kernels gain nothing and, on a machine
-        # whose cores are busy with agents and DDS, each parallel launch can cost milliseconds
-        import numba  # noqa: PLC0415
-
-        numba.set_num_threads(1)
+    single_numba_thread()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = _stop.install()
     node = None
     code = 0
     try:
         node = SimNode()
-        _stop["guard"] = node.create_guard_condition(lambda: None)
+        _stop.guard = node.create_guard_condition(lambda: None)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while not node.done and not _stop["requested"] and rclpy.ok():
+        while not node.done and not _stop.requested and rclpy.ok():
             executor.spin_once(timeout_sec=0.25)
         if node.done and node.exit_reason:
             node.linger()
@@ -670,13 +654,12 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        _stop["guard"] = None
+        _stop.guard = None
         if node is not None:
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()
-        for s, h in old.items():
-            signal.signal(s, h)
+        _stop.restore(old)
     return code
 
 

@@ -124,7 +124,6 @@ import json
 import math
 import os
 import re
-import signal
 import sys
 import time
 from dataclasses import replace
@@ -155,6 +154,7 @@ from ..core.vessel import VesselParams
 from ..core.world import FormationParams
 from . import convert
 from .leader_node import CMD_QOS, LATCHED_QOS, OBS_QOS, ObservationMatcher, declare, parse_status, stamp_key
+from .shutdown import StopRequest, single_numba_thread
 
 ALGORITHMS = ("gppo", "mha_mappo", "mappo")
 FOLLOWER_CONTROLLERS = ("forca", "stop")
@@ -1168,39 +1168,25 @@ def _dyn(text: str):
     return ParameterDescriptor(description=text, dynamic_typing=True, read_only=True)
 
 
-_stop = {"requested": False, "guard": None}
-
-
-def _on_signal(signum, frame):  # only set flags: the main loop ends, then the node saves and closes
-    _stop["requested"] = True
-    g = _stop["guard"]
-    if g is not None:
-        try:
-            g.trigger()
-        except Exception:  # pragma: no cover
-            pass
+_stop = StopRequest()
 
 
 def main(args=None) -> int:
     """Console script ``trainer_node``; returns the exit status (0 clean, 2 bad parameters)."""
-    if "NUMBA_NUM_THREADS" not in os.environ:
-        # one observation at a time: numba's parallel kernels gain nothing, and the cores are the sims'
-        import numba  # noqa: PLC0415
-
-        numba.set_num_threads(1)
+    single_numba_thread()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = _stop.install()
     node = None
     code = 0
     try:
         node = TrainerNode()
-        _stop["guard"] = node.create_guard_condition(lambda: None)
+        _stop.guard = node.create_guard_condition(lambda: None)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while not node.done and not _stop["requested"] and rclpy.ok():
+        while not node.done and not _stop.requested and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
             node.poll()
-        if _stop["requested"] and not node.exit_reason:
+        if _stop.requested and not node.exit_reason:
             node.exit_reason = "signal"
         code = node.exit_code
     except ParameterError as exc:
@@ -1209,15 +1195,14 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        _stop["guard"] = None
+        _stop.guard = None
         if node is not None:
             try:
                 node.close()
             finally:
                 node.destroy_node()
         rclpy.try_shutdown()
-        for s, h in old.items():
-            signal.signal(s, h)
+        _stop.restore(old)
     return code
 
 
