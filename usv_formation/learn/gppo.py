@@ -25,40 +25,13 @@ from ..core.rewards import load_reward_params
 from ..core.tasks import LEADER_OBS, LeaderTask
 from .networks import GRUActorCritic
 from .ppo_losses import clipped_surrogate
-from .training import load_training_state, recent_episodes, save_training_state, train_loop
+from .training import PPOConfig, load_training_state, recent_episodes, save_training_state, train_loop
 
 
 @dataclass
-class GPPOConfig:
-    scenario: str = "random_arena"
-    n_dynamic_obstacles: int = 10
-    n_envs: int = 128
-    rollout_steps: int = 64
-    seq_len: int = 16
-    epochs: int = 4
-    minibatches: int = 4
-    actor_lr: float = 3e-4  # Table 1
-    critic_lr: float = 3e-4  # Table 1
-    gamma: float = 0.95  # Table 1
-    gae_lambda: float = 0.95
-    clip: float = 0.2
+class GPPOConfig(PPOConfig):
     value_coef: float = 0.5
-    entropy_coef: float = 0.0
-    max_grad_norm: float = 0.5
-    hidden: int = 128  # Table 1
-    reward_scale: float = 0.01  # rewards are multiplied by this for learning (returns are reported unscaled)
-    total_steps: int = 2_000_000
-    seed: int = 0
     reward_overrides: dict = field(default_factory=dict)
-
-    def validate(self) -> None:
-        if self.rollout_steps % self.seq_len:
-            raise ValueError(f"rollout_steps ({self.rollout_steps}) must be a multiple of seq_len ({self.seq_len})")
-        n_seq = self.n_envs * self.rollout_steps // self.seq_len
-        if n_seq % self.minibatches:
-            raise ValueError(f"minibatches ({self.minibatches}) must divide the {n_seq} sequences per rollout")
-        if not 1 <= self.n_dynamic_obstacles <= 10:
-            raise ValueError(f"n_dynamic_obstacles must be in 1..10, got {self.n_dynamic_obstacles}")
 
 
 class GPPOTrainer:

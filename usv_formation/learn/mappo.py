@@ -30,11 +30,11 @@ from ..core.tasks import FOLLOWER_OBS, FormationTask
 from .networks import GaussianGRUActor, make_critic
 from .policies import GPPOLeaderController, shipped_model
 from .ppo_losses import clipped_surrogate, clipped_value_loss
-from .training import load_training_state, recent_episodes, save_training_state, train_loop
+from .training import PPOConfig, load_training_state, recent_episodes, save_training_state, train_loop
 
 
 @dataclass
-class MAPPOConfig:
+class MAPPOConfig(PPOConfig):
     n_followers: int = 6
     layout: str = "ring"
     spacing: float = 20.0
@@ -42,25 +42,9 @@ class MAPPOConfig:
     heads: int = 4  # Table 1
     leader: str = "gppo"  # "gppo" (trained leader) or "los"
     leader_model: str = ""  # empty: the shipped gppo_leader.pt
-    scenario: str = "random_arena"
-    n_dynamic_obstacles: int = 10
     n_envs: int = 64
-    rollout_steps: int = 64
-    seq_len: int = 16
-    epochs: int = 4
-    minibatches: int = 4
-    actor_lr: float = 3e-4  # Table 1
-    critic_lr: float = 3e-4  # Table 1
-    gamma: float = 0.95  # Table 1
-    gae_lambda: float = 0.95
-    clip: float = 0.2
     value_clip: float = 0.2  # eq. 13's epsilon (on scaled returns)
-    entropy_coef: float = 0.0  # eq. 15's alpha
-    max_grad_norm: float = 0.5
-    hidden: int = 128  # Table 1
-    reward_scale: float = 0.01
     total_steps: int = 1_000_000  # environment steps (each moves every follower once)
-    seed: int = 0
     # eq. 22 as printed pays less the closer the obstacle (see core/rewards.py); train with the
     # penalty that grows as it closes in, as the text describes
     reward_overrides: dict = field(default_factory=lambda: {"proximity_form": "shaped"})
@@ -69,13 +53,7 @@ class MAPPOConfig:
     init_log_std: float = -1.0  # exploration noise of the actor at the start of MAPPO
 
     def validate(self) -> None:
-        if self.rollout_steps % self.seq_len:
-            raise ValueError(f"rollout_steps ({self.rollout_steps}) must be a multiple of seq_len ({self.seq_len})")
-        n_seq = self.n_envs * self.rollout_steps // self.seq_len
-        if n_seq % self.minibatches:
-            raise ValueError(f"minibatches ({self.minibatches}) must divide the {n_seq} sequences per rollout")
-        if not 1 <= self.n_dynamic_obstacles <= 10:
-            raise ValueError(f"n_dynamic_obstacles must be in 1..10, got {self.n_dynamic_obstacles}")
+        super().validate()
         if self.critic not in ("mha", "concat"):
             raise ValueError(f"critic must be 'mha' or 'concat', got {self.critic!r}")
         if self.leader not in ("gppo", "los"):

@@ -11,10 +11,46 @@ from __future__ import annotations
 import json
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+
+
+@dataclass
+class PPOConfig:
+    """What G-PPO and (MHA-)MAPPO share: the arena, the rollout shape and PPO's constants
+    (Table 1's learning rates, discount and GRU size). Rewards are multiplied by
+    ``reward_scale`` for learning (returns are reported unscaled)."""
+
+    scenario: str = "random_arena"
+    n_dynamic_obstacles: int = 10
+    n_envs: int = 128
+    rollout_steps: int = 64
+    seq_len: int = 16
+    epochs: int = 4
+    minibatches: int = 4
+    actor_lr: float = 3e-4  # Table 1
+    critic_lr: float = 3e-4  # Table 1
+    gamma: float = 0.95  # Table 1
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    entropy_coef: float = 0.0  # eq. 15's alpha
+    max_grad_norm: float = 0.5
+    hidden: int = 128  # Table 1
+    reward_scale: float = 0.01
+    total_steps: int = 2_000_000  # environment steps
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.rollout_steps % self.seq_len:
+            raise ValueError(f"rollout_steps ({self.rollout_steps}) must be a multiple of seq_len ({self.seq_len})")
+        n_seq = self.n_envs * self.rollout_steps // self.seq_len
+        if n_seq % self.minibatches:
+            raise ValueError(f"minibatches ({self.minibatches}) must divide the {n_seq} sequences per rollout")
+        if not 1 <= self.n_dynamic_obstacles <= 10:
+            raise ValueError(f"n_dynamic_obstacles must be in 1..10, got {self.n_dynamic_obstacles}")
 
 
 def recent_episodes(episodes: list[dict], n: int = 200) -> dict:
