@@ -16,7 +16,7 @@ from usv_formation.learn.imitation import command_to_unit  # noqa: E402
 from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer  # noqa: E402
 from usv_formation.learn.networks import AttentionCritic, ConcatCritic, make_critic  # noqa: E402
 from usv_formation.learn.policies import FollowerPolicy, GPPOLeaderController, shipped_model  # noqa: E402
-from usv_formation.learn.ppo_losses import clipped_surrogate, clipped_value_loss  # noqa: E402
+from usv_formation.learn.ppo_losses import clipped_surrogate, clipped_value_loss, gae  # noqa: E402
 
 
 def small_cfg(**kw) -> MAPPOConfig:
@@ -39,6 +39,23 @@ def test_clipped_value_loss_hand_values():
     # V = 0.9, V_old = 1, y = 0: unclipped 0.81, clipped V stays 0.9 (within eps) -> 0.81
     loss = clipped_value_loss(torch.tensor([2.0, 0.9]), torch.tensor([1.0, 1.0]), torch.tensor([3.0, 0.0]), 0.2)
     assert loss.item() == pytest.approx((3.24 + 0.81) / 2)
+
+
+def test_gae_hand_values_and_no_bootstrap_across_an_episode_end():
+    # gamma 0.9, lambda 0.8; step 1 ends the episode, so V(s_2) = last_val = 3 is not used:
+    # delta_1 = 2 - 1 = 1, A_1 = 1; delta_0 = 1 + 0.9 * 1.0 - 0.5 = 1.4, A_0 = 1.4 + 0.72 * 1 = 2.12
+    rew = torch.tensor([[1.0], [2.0]])
+    val = torch.tensor([[0.5], [1.0]])
+    done = torch.tensor([[0.0], [1.0]])
+    adv, ret = gae(rew, val, done, torch.tensor([3.0]), 0.9, 0.8)
+    assert adv[:, 0].tolist() == pytest.approx([2.12, 1.0])
+    assert ret[:, 0].tolist() == pytest.approx([2.62, 2.0])
+    # followers: one value per agent, the episode ends for all of them together
+    adv2, _ = gae(rew[..., None].expand(2, 1, 3), val[..., None].expand(2, 1, 3), done, torch.full((1, 3), 3.0), 0.9, 0.8)
+    assert torch.allclose(adv2, adv[..., None].expand(2, 1, 3))
+    # without the episode end, step 1 bootstraps from last_val: delta_1 = 2 + 2.7 - 1 = 3.7
+    adv3, _ = gae(rew, val, torch.zeros(2, 1), torch.tensor([3.0]), 0.9, 0.8)
+    assert adv3[1, 0].item() == pytest.approx(3.7)
 
 
 def test_attention_critic_attends_over_the_others_only():

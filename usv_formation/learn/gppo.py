@@ -24,8 +24,9 @@ from ..core.gym_env import unit_to_command
 from ..core.rewards import load_reward_params
 from ..core.tasks import LEADER_OBS, LeaderTask
 from .networks import GRUActorCritic
-from .ppo_losses import clipped_surrogate
-from .training import PPOConfig, load_training_state, recent_episodes, save_training_state, train_loop
+from .ppo_losses import clipped_surrogate, gae
+from .training import (PPOConfig, load_training_state, recent_episodes, save_training_state, sequence_chunks,
+                       train_loop)
 
 
 @dataclass
@@ -83,15 +84,7 @@ class GPPOTrainer:
             self.obs = torch.as_tensor(obs)
             self.start = buf["done"][t].clone()
         _, last_val, _ = self.model.step(self.obs, self.state, self.start)
-        adv = torch.zeros(T, E)
-        gae = torch.zeros(E)
-        for t in reversed(range(T)):
-            nxt = last_val if t == T - 1 else buf["val"][t + 1]
-            nonterminal = 1.0 - buf["done"][t]
-            delta = buf["rew"][t] + cfg.gamma * nxt * nonterminal - buf["val"][t]
-            gae = delta + cfg.gamma * cfg.gae_lambda * nonterminal * gae
-            adv[t] = gae
-        buf["adv"], buf["ret"] = adv, adv + buf["val"]
+        buf["adv"], buf["ret"] = gae(buf["rew"], buf["val"], buf["done"], last_val, cfg.gamma, cfg.gae_lambda)
         self.steps += T * E
         return buf
 
@@ -101,11 +94,7 @@ class GPPOTrainer:
         T, E, L = cfg.rollout_steps, cfg.n_envs, cfg.seq_len
         n_chunk = T // L
 
-        def chunks(x):  # (T, E, ...) -> (L, n_chunk * E, ...)
-            x = x.reshape((n_chunk, L, E) + x.shape[2:])
-            return x.transpose(0, 1).reshape((L, n_chunk * E) + x.shape[3:])
-
-        data = {k: chunks(v) for k, v in buf.items()}
+        data = {k: sequence_chunks(v, L) for k, v in buf.items()}
         init_state = data["state"][0]
         n_seq = n_chunk * E
         stats = []

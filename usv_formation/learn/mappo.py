@@ -29,8 +29,9 @@ from ..core.rewards import load_reward_params
 from ..core.tasks import FOLLOWER_OBS, FormationTask
 from .networks import GaussianGRUActor, make_critic
 from .policies import GPPOLeaderController, shipped_model
-from .ppo_losses import clipped_surrogate, clipped_value_loss
-from .training import PPOConfig, load_training_state, recent_episodes, save_training_state, train_loop
+from .ppo_losses import clipped_surrogate, clipped_value_loss, gae
+from .training import (PPOConfig, load_training_state, recent_episodes, save_training_state, sequence_chunks,
+                       train_loop)
 
 
 @dataclass
@@ -137,15 +138,7 @@ class MAPPOTrainer:
             self.obs = torch.as_tensor(obs)
             self.start = buf["done"][t].clone()
         last_val = self.model.critic(self.obs)
-        adv = torch.zeros(T, E, N)
-        gae = torch.zeros(E, N)
-        for t in reversed(range(T)):
-            nxt = last_val if t == T - 1 else buf["val"][t + 1]
-            nonterminal = (1.0 - buf["done"][t]).unsqueeze(-1)
-            delta = buf["rew"][t] + cfg.gamma * nxt * nonterminal - buf["val"][t]
-            gae = delta + cfg.gamma * cfg.gae_lambda * nonterminal * gae
-            adv[t] = gae
-        buf["adv"], buf["ret"] = adv, adv + buf["val"]
+        buf["adv"], buf["ret"] = gae(buf["rew"], buf["val"], buf["done"], last_val, cfg.gamma, cfg.gae_lambda)
         self.steps += T * E
         return buf
 
@@ -155,11 +148,7 @@ class MAPPOTrainer:
         T, E, L, N = cfg.rollout_steps, cfg.n_envs, cfg.seq_len, self.N
         n_chunk = T // L
 
-        def chunks(x):  # (T, E, ...) -> (L, n_chunk * E, ...)
-            x = x.reshape((n_chunk, L, E) + x.shape[2:])
-            return x.transpose(0, 1).reshape((L, n_chunk * E) + x.shape[3:])
-
-        data = {k: chunks(v) for k, v in buf.items()}
+        data = {k: sequence_chunks(v, L) for k, v in buf.items()}
         n_seq = n_chunk * E
         stats = []
         for _ in range(cfg.epochs):

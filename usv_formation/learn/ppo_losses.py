@@ -1,5 +1,7 @@
-"""PPO's loss terms, shared by G-PPO and (MHA-)MAPPO, as functions that tests can check by hand.
+"""PPO's advantage estimate and loss terms, shared by G-PPO, (MHA-)MAPPO and ``trainer_node``,
+as functions that tests can check by hand.
 
+- ``gae``: generalised advantage estimation and the returns the critic regresses on.
 - ``clipped_surrogate``: eqs. 6-7 / 15, -E[min(eta A, clip(eta, 1-eps, 1+eps) A)], eta the
   probability ratio.
 - ``clipped_value_loss``: eq. 13, E[max((V - y)^2, (clip(V, V_old - eps, V_old + eps) - y)^2)].
@@ -17,3 +19,25 @@ def clipped_surrogate(ratio: torch.Tensor, adv: torch.Tensor, clip: float) -> to
 def clipped_value_loss(value: torch.Tensor, old_value: torch.Tensor, target: torch.Tensor, clip: float) -> torch.Tensor:
     v_clipped = old_value + (value - old_value).clamp(-clip, clip)
     return torch.max((value - target).pow(2), (v_clipped - target).pow(2)).mean()
+
+
+def gae(rew: torch.Tensor, val: torch.Tensor, done: torch.Tensor, last_val: torch.Tensor, gamma: float,
+        lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Advantages A_t = sum_k (gamma lam)^k delta_{t+k}, delta_t = r_t + gamma V_{t+1} (1 - done_t) - V_t,
+    and returns A_t + V_t, over a rollout of T steps.
+
+    ``rew`` and ``val`` are (T, E, ...) (one value per agent for followers), ``done`` is (T, E):
+    an episode ends for every agent of an environment at once; ``last_val`` is V of the state
+    after the last step. A step with ``done`` does not bootstrap (time limits count as ends).
+    """
+    T = rew.shape[0]
+    extra = (1,) * (rew.dim() - done.dim())
+    adv = torch.zeros_like(rew)
+    running = torch.zeros_like(rew[0])
+    for t in reversed(range(T)):
+        nxt = last_val if t == T - 1 else val[t + 1]
+        nonterminal = (1.0 - done[t]).reshape(done[t].shape + extra)
+        delta = rew[t] + gamma * nxt * nonterminal - val[t]
+        running = delta + gamma * lam * nonterminal * running
+        adv[t] = running
+    return adv, adv + val

@@ -53,6 +53,15 @@ class PPOConfig:
             raise ValueError(f"n_dynamic_obstacles must be in 1..10, got {self.n_dynamic_obstacles}")
 
 
+def sequence_chunks(x: torch.Tensor, seq_len: int) -> torch.Tensor:
+    """A rollout (T, E, ...) cut into chunks of ``seq_len`` consecutive steps for recurrent
+    minibatches: (seq_len, T // seq_len * E, ...), chunk c of environment e at column c * E + e."""
+    T, E = x.shape[0], x.shape[1]
+    n_chunk = T // seq_len
+    x = x.reshape((n_chunk, seq_len, E) + x.shape[2:])
+    return x.transpose(0, 1).reshape((seq_len, n_chunk * E) + x.shape[3:])
+
+
 def recent_episodes(episodes: list[dict], n: int = 200) -> dict:
     """Success, collision rate, return and navigation time (successes only) of the last ``n`` episodes."""
     ep = episodes[-n:]

@@ -301,25 +301,6 @@ class _Sim:
 # learners: the in-process trainers' model, optimiser and update(), with a buffer filled from ROS
 # ---------------------------------------------------------------------------------------------
 
-def _gae(buf: dict, last_val, gamma: float, lam: float) -> None:
-    """Advantages and returns into ``buf`` exactly as the trainers' ``collect()`` computes them."""
-    import torch  # noqa: PLC0415
-
-    rew, val, done = buf["rew"], buf["val"], buf["done"]
-    T = rew.shape[0]
-    adv = torch.zeros_like(rew)
-    gae = torch.zeros_like(rew[0])
-    for t in reversed(range(T)):
-        nxt = last_val if t == T - 1 else val[t + 1]
-        nonterminal = 1.0 - done[t]
-        if rew.dim() == 3:
-            nonterminal = nonterminal.unsqueeze(-1)
-        delta = rew[t] + gamma * nxt * nonterminal - val[t]
-        gae = delta + gamma * lam * nonterminal * gae
-        adv[t] = gae
-    buf["adv"], buf["ret"] = adv, adv + val
-
-
 class _Learner:
     """Common part: the rollout buffer, GAE, the update, episodes and saving (via the trainer)."""
 
@@ -358,11 +339,13 @@ class _Learner:
     def update(self) -> dict:
         import torch  # noqa: PLC0415
 
+        from ..learn.ppo_losses import gae  # noqa: PLC0415
+
         with torch.no_grad():
             last_val = torch.stack([self.last_value(s) for s in self.node.sims])
         cfg = self.trainer.cfg
         buf = self.buf
-        _gae(buf, last_val, cfg.gamma, cfg.gae_lambda)
+        buf["adv"], buf["ret"] = gae(buf["rew"], buf["val"], buf["done"], last_val, cfg.gamma, cfg.gae_lambda)
         stats = self.trainer.update(buf)
         self.trainer.steps += self.T * self.E
         self.buf = self.new_buffer()
