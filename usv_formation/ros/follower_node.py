@@ -112,11 +112,11 @@ from .leader_node import (
     ObservationMatcher,
     PolicyRegistry,
     declare,
+    join_sensed,
     load_common_params,
     load_scenario_param,
     parse_status,
     run_node,
-    stamp_key,
 )
 
 __all__ = [
@@ -514,14 +514,7 @@ class FollowerNode(Node):
             self._answer(*done)
 
     def _on_obs(self, source: str, msg) -> None:
-        n = self._received[source] = self._received.get(source, 0) + 1
-        if source == "odom" and n % 20 == 0 and "joint_states" in self.matcher.required \
-                and not self._received.get("joint_states"):
-            self.get_logger().warning(f"{n} odometry messages but no {self.vessel}/joint_states yet: policy "
-                                      f"{self.policy_name!r} needs the actual rudder angle (sim_node publishes it) "
-                                      "and waits for it",
-                                      throttle_duration_sec=10.0)
-        done = self.matcher.add(source, stamp_key(msg.header.stamp), msg)
+        done = join_sensed(self, source, msg, self.vessel)
         if done is not None:
             self._answer(*done)
 

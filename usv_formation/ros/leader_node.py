@@ -99,6 +99,7 @@ __all__ = [
     "LeaderNode",
     "EpisodeTracker",
     "ObservationMatcher",
+    "join_sensed",
     "parse_status",
     "PolicyRegistry",
     "declare",
@@ -426,6 +427,21 @@ def parse_status(msg) -> tuple[int, dict] | None:
         return None
 
 
+def join_sensed(node, source: str, msg, vessel: str):
+    """Add a sensor message of ``vessel`` to ``node.matcher`` (joined by stamp); returns the
+    completed observation ``(key, msgs)`` or None. Counts messages per source in
+    ``node._received`` to warn, rate-limited, when odometry keeps coming but the
+    ``joint_states`` that the node's policy needs never does."""
+    n = node._received[source] = node._received.get(source, 0) + 1
+    if source == "odom" and n % 20 == 0 and "joint_states" in node.matcher.required \
+            and not node._received.get("joint_states"):
+        node.get_logger().warning(f"{n} odometry messages but no {vessel}/joint_states yet: policy "
+                                  f"{node.policy_name!r} needs the actual rudder angle (sim_node publishes it) "
+                                  "and waits for it",
+                                  throttle_duration_sec=10.0)
+    return node.matcher.add(source, stamp_key(msg.header.stamp), msg)
+
+
 class EpisodeTracker:
     """Tells when a new episode starts: the sim's episode number changes (``sim/status``), or the
     observation time goes backwards (a rewound stream: a replayed bag, a restarted trainer)."""
@@ -555,14 +571,7 @@ class LeaderNode(Node):
             self._answer(*done)
 
     def _on_obs(self, source: str, msg) -> None:
-        n = self._received[source] = self._received.get(source, 0) + 1
-        if source == "odom" and n % 20 == 0 and "joint_states" in self.matcher.required \
-                and not self._received.get("joint_states"):
-            self.get_logger().warning(f"{n} odometry messages but no leader/joint_states yet: policy "
-                                      f"{self.policy_name!r} needs the actual rudder angle (sim_node publishes it) "
-                                      "and waits for it",
-                                      throttle_duration_sec=10.0)
-        done = self.matcher.add(source, stamp_key(msg.header.stamp), msg)
+        done = join_sensed(self, source, msg, "leader")
         if done is not None:
             self._answer(*done)
 
