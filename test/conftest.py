@@ -21,15 +21,23 @@ def _domain_id() -> int:
     return 1 + (os.getpid() % 100)
 
 
+def _test_domain(request) -> int:
+    """The test module's own ``DOMAIN`` if it sets one (modules that run at the same time keep
+    apart), else this run's."""
+    return int(getattr(request.module, "DOMAIN", _domain_id()))
+
+
 @pytest.fixture
-def ros_env(tmp_path):
-    """Environment for processes started by a test: own ROS_DOMAIN_ID, LOCALHOST discovery."""
+def ros_env(tmp_path, request):
+    """Environment for processes started by a test: own ROS_DOMAIN_ID, LOCALHOST discovery, plus
+    the test module's ``PROCESS_ENV`` (a dict) if it has one."""
     env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(_domain_id())
+    env["ROS_DOMAIN_ID"] = str(_test_domain(request))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"
     env["ROS_LOG_DIR"] = str(tmp_path / "ros_log")
+    env.update(getattr(request.module, "PROCESS_ENV", {}))
     return env
 
 
@@ -90,10 +98,17 @@ def wait_for(predicate, timeout: float, interval: float = 0.05, what: str = "con
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
+@pytest.fixture
+def probe(request, monkeypatch, tmp_path):
+    """An rclpy node in the test process on the test's domain (LOCALHOST discovery), spun in a
+    background thread; shut down after the test, also when it fails."""
+    name = request.module.__name__.rsplit(".", 1)[-1] + "_probe"
+    with _ros_probe(_test_domain(request), monkeypatch, tmp_path, name) as node:
+        yield node
+
+
 @contextlib.contextmanager
-def ros_probe(domain: int, monkeypatch, tmp_path: Path, name: str):
-    """An rclpy node in the test process on ``domain`` (LOCALHOST discovery), spun in a
-    background thread; shut down on leaving, also when the test fails."""
+def _ros_probe(domain: int, monkeypatch, tmp_path: Path, name: str):
     import threading
 
     import rclpy

@@ -27,7 +27,7 @@ from std_msgs.msg import String  # noqa: E402
 from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
-from conftest import ros_probe, wait_for  # noqa: E402
+from conftest import wait_for  # noqa: E402
 from usv_formation.core.controllers import FORCAFollowers, LOSLeader, SteeringParams  # noqa: E402
 from usv_formation.core.params import ParameterError  # noqa: E402
 from usv_formation.core.rollout import summarize  # noqa: E402
@@ -46,21 +46,6 @@ from usv_formation.ros.leader_node import (  # noqa: E402
 DOMAIN = 61 + os.getpid() % 20  # this module's own range (61..80)
 BEAMS = np.arange(convert.N_BEAMS) * convert.ANGLE_INCREMENT
 STEER = SteeringParams.from_params(FormationParams.from_file(), VesselParams.from_file())
-
-
-@pytest.fixture
-def ros_env(ros_env):
-    env = dict(ros_env)
-    env["ROS_DOMAIN_ID"] = str(DOMAIN)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    return env
-
-
-@pytest.fixture
-def probe(ros_env, monkeypatch, tmp_path):
-    """A node in this process on the test's domain, spun in a background thread."""
-    with ros_probe(DOMAIN, monkeypatch, tmp_path, "test_probe") as node:
-        yield node
 
 
 class Inbox(list):

@@ -23,7 +23,7 @@ torch = pytest.importorskip("torch")
 
 from rclpy.serialization import deserialize_message  # noqa: E402
 
-from conftest import ros_probe, wait_for  # noqa: E402
+from conftest import wait_for  # noqa: E402
 from usv_formation.core.controllers import SteeringParams  # noqa: E402
 from usv_formation.core.rewards import load_reward_params  # noqa: E402
 from usv_formation.core.scenario import load_scenario  # noqa: E402
@@ -39,6 +39,7 @@ from usv_formation.ros.observations import (  # noqa: E402
     RUDDER_NORM, follower_observation_from_msgs, leader_observation_from_msgs)
 
 DOMAIN = 81 + os.getpid() % 20  # this module's own range (81..100)
+PROCESS_ENV = {"NUMBA_NUM_THREADS": "1"}  # for the processes the tests start (conftest ros_env)
 REPO = Path(__file__).resolve().parents[1]
 LEADER_MODEL = shipped_model("gppo_leader.pt")
 VP = VesselParams.from_file()
@@ -47,15 +48,6 @@ EMERGENCY = load_reward_params()[1].emergency_distance
 # the engine's features against the ones from messages: float32 rounding (a LaserScan carries
 # float32 ranges), i.e. a float32 ulp or two
 F32 = dict(rtol=2.5e-7, atol=1.2e-7)
-
-
-@pytest.fixture
-def ros_env(ros_env):
-    env = dict(ros_env)
-    env["ROS_DOMAIN_ID"] = str(DOMAIN)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["NUMBA_NUM_THREADS"] = "1"
-    return env
 
 
 @pytest.fixture(scope="module")
@@ -400,13 +392,6 @@ def test_gppo_leader_and_mha_mappo_followers_over_ros(processes, tmp_path, follo
         gap = max(abs(replay[True][ep2][0] - replay[False][ep2][0]), abs(replay[True][ep2][1] - replay[False][ep2][1]))
         print(f"{v}: commands as replayed offline; without the episode-2 reset its first command differs by {gap:.2e}")
         assert gap > 1e-5, "the memory carried into episode 2 made no difference: the reset check proves nothing"
-
-
-@pytest.fixture
-def probe(ros_env, monkeypatch, tmp_path):
-    """A node in this process on the test's domain, spun in a background thread."""
-    with ros_probe(DOMAIN, monkeypatch, tmp_path, "policy_probe") as node:
-        yield node
 
 
 def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):

@@ -21,7 +21,7 @@ torch = pytest.importorskip("torch")
 
 from std_msgs.msg import String  # noqa: E402
 
-from conftest import ros_probe, wait_for  # noqa: E402
+from conftest import wait_for  # noqa: E402
 from usv_formation.core.gym_env import unit_to_command  # noqa: E402
 from usv_formation.core.rewards import load_reward_params  # noqa: E402
 from usv_formation.core.tasks import LEADER_OBS, LeaderTask  # noqa: E402
@@ -34,6 +34,7 @@ from usv_formation.ros.trainer_node import (  # noqa: E402
     CHECKPOINT_QOS, TrainerConfigError, leader_terms, leader_transition, normalise_namespaces)
 
 DOMAIN = 215 + os.getpid() % 18  # this module's own range (215..232, valid ROS 2 domain ids on Linux)
+PROCESS_ENV = {"NUMBA_NUM_THREADS": "1"}  # for the processes the tests start (conftest ros_env)
 SIM = "usv_formation.ros.sim_node"
 TRAINER = "usv_formation.ros.trainer_node"
 
@@ -65,22 +66,6 @@ SMALL_ARENA = """\
         nominal_speed: 4.0
         spawn_clear_radius: 40.0
 """
-
-
-@pytest.fixture
-def ros_env(ros_env):
-    env = dict(ros_env)
-    env["ROS_DOMAIN_ID"] = str(DOMAIN)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["NUMBA_NUM_THREADS"] = "1"
-    return env
-
-
-@pytest.fixture
-def probe(ros_env, monkeypatch, tmp_path):
-    """A node in this process on the test's domain, spun in a background thread."""
-    with ros_probe(DOMAIN, monkeypatch, tmp_path, "trainer_test_probe") as node:
-        yield node
 
 
 def _args(ns: str | None = None, **params) -> list[str]:
