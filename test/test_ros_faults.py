@@ -34,8 +34,10 @@ def test_killed_follower_is_counted_and_a_restarted_one_takes_over(processes, tm
     for i in (1, 3):
         _node(processes, f"f{i}", "usv_formation.ros.follower_node", follower_id=i, scenario=sc, policy="forca")
     sim = _node(processes, "sim", "usv_formation.ros.sim_node", scenario=sc, mode="lockstep", record=str(bag),
-                lockstep_timeout_s=0.3, dead_after_misses=3, dead_agent_policy="stop", max_steps=1200)
-    # (episodes follow one another until max_steps, so the run outlasts the outage)
+                lockstep_timeout_s=0.3, dead_after_misses=3, dead_agent_policy="stop", max_steps=2400)
+    # (episodes follow one another until max_steps, so the run outlasts the outage: while
+    # follower 2 is dead the sim runs unhindered, 450-770 steps in the 4.5-7 s until the restarted
+    # node answers, so the run is long enough for the restarted node to answer most of it)
     # let the formation get going, then kill follower 2 without warning
     wait_for(lambda: bag.exists(), 30.0, what="the recording to start")
     time.sleep(3.0)
