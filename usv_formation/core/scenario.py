@@ -105,6 +105,8 @@ class Scenario:
     random: RandomArena | None = None
     source: str = ""
     extra: Mapping[str, Any] = field(default_factory=dict)
+    geo_origin: tuple[float, float] | None = None  # (lat, lon) in degrees (WGS-84) of x = y = 0
+    start_clock: str = ""  # the local clock time at t = 0 (ISO 8601), for reports of real-traffic runs
 
     @property
     def max_circles(self) -> int:
@@ -255,6 +257,15 @@ def parse_scenario(sc: Mapping[str, Any], source: str = "") -> Scenario:
     ]
     ships = _parse_ships(sc.get("target_ships") or {}, w + "target_ships.")
 
+    geo_origin = None
+    if "geo_origin" in sc:
+        lat, lon = (float(x) for x in get_array(sc, "geo_origin", where=w, shape=(2,)))
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise ParameterError(f"parameter {w + 'geo_origin'!r} must be [lat, lon] with lat in [-90, 90] and "
+                                 f"lon in [-180, 180] degrees, got {[lat, lon]}")
+        geo_origin = (lat, lon)
+    start_clock = get_str(sc, "start_clock", where=w, default="")
+
     random = None
     if kind == "random":
         ra = get_section(sc, "random_arena", w)
@@ -274,7 +285,7 @@ def parse_scenario(sc: Mapping[str, Any], source: str = "") -> Scenario:
         goal_radius=goal_radius, cruise_speed=cruise, leader_waypoints=waypoints, layout=layout,
         n_followers=n_f, spacing=spacing, offsets_d=d, offsets_theta=theta, followers_start=followers_start,
         circles=circles, moving_circles=moving, polygons=tuple(polygons), coastlines=tuple(coastlines),
-        target_ships=ships, random=random, source=source,
+        target_ships=ships, random=random, source=source, geo_origin=geo_origin, start_clock=start_clock,
     )
 
 

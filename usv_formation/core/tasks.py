@@ -79,13 +79,15 @@ def _own_state(w: World, sl) -> np.ndarray:
     return np.stack([nu[..., 0] / 5.0, nu[..., 1] / 5.0, nu[..., 2], w.vessels.rudder[:, sl] / w.vp.rudder_max], axis=-1)
 
 
-def leader_observation(w: World, goal_scale: float = 250.0) -> np.ndarray:
+def leader_observation(w: World, goal_scale: float = 250.0, goal_xy: np.ndarray | None = None) -> np.ndarray:
     """The leader's 31 features (layout in the module docstring) for every environment of ``w``;
-    the same in the leader task and when a trained leader drives the formation task."""
+    the same in the leader task and when a trained leader drives the formation task.
+    ``goal_xy`` (E, 2) replaces the world's goal, e.g. by a route's pure-pursuit point."""
     eta = w.vessels.eta[:, 0]
-    d = w.goal - eta[:, :2]
+    d = (w.goal if goal_xy is None else goal_xy) - eta[:, :2]
     bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - eta[:, 2])
-    feats = [w.obs["leader_scan"] / MAX_RANGE, (w.obs["leader_goal_distance"] / goal_scale)[:, None],
+    dist = w.obs["leader_goal_distance"] if goal_xy is None else np.hypot(d[:, 0], d[:, 1])
+    feats = [w.obs["leader_scan"] / MAX_RANGE, (dist / goal_scale)[:, None],
              np.sin(bearing)[:, None], np.cos(bearing)[:, None], _own_state(w, 0)]
     return np.concatenate(feats, axis=-1).astype(np.float32)
 

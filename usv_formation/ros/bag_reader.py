@@ -291,8 +291,9 @@ def _markers_to_obstacles(marker_arrays, stamps_ns: np.ndarray):
         except AttributeError:
             t_ref = t_ns
         frames.append((t_ref, dict(circles), dict(ships)))
-    c_keys = sorted({k for _, c, _ in frames for k in c}, key=str)
-    s_keys = sorted({k for _, _, s in frames for k in s}, key=str)
+    # (namespace, id) in numeric id order: the sim numbers ships in the scenario's order
+    c_keys = sorted({k for _, c, _ in frames for k in c}, key=lambda k: (str(k[0]), int(k[1])))
+    s_keys = sorted({k for _, _, s in frames for k in s}, key=lambda k: (str(k[0]), int(k[1])))
     out_c = np.zeros((n, len(c_keys), 3))
     out_s = np.zeros((n, len(s_keys), 5))
     times = np.array([f[0] for f in frames])
