@@ -270,3 +270,47 @@ def test_report_refuses_a_missing_bag(tmp_path, capsys):
 
     assert main(["report", str(tmp_path / "nope")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def _inverse_enu(x, y, origin):
+    """Latitude and longitude of ENU (x, y) by Newton steps on the importer's own projection."""
+    from usv_formation.core.ais import project_enu
+
+    lat, lon = origin
+    for _ in range(6):
+        e, n = project_enu(lat, lon, *origin)[:2]
+        lat += (y - n) / 110_600.0
+        lon += (x - e) / (111_320.0 * math.cos(math.radians(origin[0])))
+    return lat, lon
+
+
+def test_ais_import_into_the_panama_template_rebuilds_its_ships(tmp_path):
+    """A user's AIS CSV of the five ships (here written from the shipped tracks) imported with
+    `--template panama` gives the same tracks: the scenario can be built from real data."""
+    from datetime import datetime, timedelta, timezone
+
+    from usv_formation.cli import main
+
+    sc = load_scenario("panama")
+    t0 = datetime(2024, 3, 3, 0, 16, tzinfo=timezone.utc)  # 19:16 in Panama (UTC-5)
+    lines = ["MMSI,BaseDateTime,LAT,LON,SOG,COG,Heading,VesselName,IMO,CallSign,VesselType,Status,Length,Width,Draft,Cargo,TransceiverClass"]
+    for k, ship in enumerate(sc.target_ships):
+        _, _, knots, course = TABLE3[ship.name]
+        for t in np.arange(ship.times[0], ship.times[-1] + 1e-9, 10.0):
+            (x, y), _, _ = ship.state(np.array(t))
+            lat, lon = _inverse_enu(float(x), float(y), sc.geo_origin)
+            stamp = (t0 + timedelta(seconds=float(t))).strftime("%Y-%m-%dT%H:%M:%S")
+            lines.append(f"{372000001 + k},{stamp},{lat:.7f},{lon:.7f},{knots},{course},{course:.0f},TS{k + 1},,,52,0,"
+                         f"{ship.length},{ship.beam},,,A")
+    src = tmp_path / "panama_ais.csv"
+    src.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "panama_from_ais.yaml"
+    assert main(["ais-import", str(src), "--out", str(out), "--template", "panama", "--start", "2024-03-03T00:16:00",
+                 "--resample", "10"]) == 0
+    got = load_scenario(out)
+    assert len(got.target_ships) == 5 and got.coastlines and got.n_followers == 3
+    for ship, ref in zip(sorted(got.target_ships, key=lambda s: s.times[0] + s.length), 
+                         sorted(sc.target_ships, key=lambda s: s.times[0] + s.length)):
+        assert (ship.length, ship.beam) == (ref.length, ref.beam)
+        t = np.linspace(ref.times[0], ref.times[-1], 7)
+        np.testing.assert_allclose(ship.state(t)[0], ref.state(t)[0], atol=0.5)

@@ -48,8 +48,9 @@ def table4_markdown(table: dict, scenario_name: str, paper: bool) -> str:
              "the encounter angle at that moment (relative bearing, deg clockwise from the follower's bow), "
              "and the follower's maximum / minimum speed over ground while under way (kn)."]
     if paper:
-        lines += ["", "Each cell: **ours** / paper's. The paper's ship positions are not public: ours are "
-                  "reconstructed (params/scenarios/panama.yaml), so the agreement is partly by construction."]
+        lines += ["", "Each cell: **ours** / paper's. The paper's ship tracks are not public: ours are reconstructed "
+                  "from Table 3's speeds and initial courses, placed by us (params/scenarios/panama.yaml), so the "
+                  "two columns compare like encounters, not the same ones."]
     lines += [""]
     head = ["follower"] + [f"{s} distance (n mile)" for s in ships] + [f"{s} angle (deg)" for s in ships] \
         + ["max speed (kn)", "min speed (kn)"]
@@ -92,7 +93,7 @@ def write_table4_csv(table: dict, path: Path, paper: bool) -> None:
 
 def report_from_trajectory(traj, out_dir: str | Path, *, source: str = "", extra: dict | None = None) -> dict:
     """Write the report files of a run's :class:`~usv_formation.core.rollout.Trajectory`; returns report.json's dict."""
-    from .core.encounters import encounter_table, formation_excursions
+    from .core.encounters import encounter_table, formation_excursions, ship_label
     from .core.rewards import load_reward_params
     from .core.rollout import summarize
     from .plots import plot_run, plot_snapshots
@@ -112,7 +113,9 @@ def report_from_trajectory(traj, out_dir: str | Path, *, source: str = "", extra
     report = {"scenario": sc.name, "source": source, **summary,
               "formation_tolerance": formation_excursions(a["t"], a["follower_error"], tolerance),
               "table4": table, **(extra or {})}
-    paper = sc.name == "panama"
+    # the paper's figures go beside ours only for its own five ships (an AIS import keeps the
+    # scenario's name but brings other ships)
+    paper = sc.name == "panama" and [ship_label(n) for n in names] == PAPER_SHIPS
     (out / "table4.md").write_text(table4_markdown(table, sc.name, paper))
     write_table4_csv(table, out / "table4.csv", paper)
     report["snapshots"] = str(plot_snapshots(traj, out / "snapshots.png", clock_start=sc.start_clock))

@@ -19,11 +19,11 @@
 #     as in Fig. 13. (At 70 m wide, tried first, the learned followers held formation through.)
 #   - where the ships are: each sails a straight track at its Table 3 speed and initial
 #     course over its time window (Table 3 gives no later courses) and holds its first /
-#     last position outside it. The positions were chosen by us so that the encounters
-#     resemble Table 4's geometry (TS-01 on the formation's port side, TS-02 crossing ahead
-#     from port to starboard, TS-03 crossing astern, TS-04 and TS-05 ahead on the same
-#     heading at the end); Table 4's figures are therefore partly reproduced by construction,
-#     and the report prints ours beside the paper's.
+#     last position outside it. The positions were placed by us, after Table 4's encounter
+#     angles, in the channel's waters: TS-01 on the formation's port side, TS-02 crossing
+#     ahead from port to starboard, TS-03 crossing astern, TS-04 and TS-05 ahead on nearly
+#     the same heading at the end. Table 4's distances and angles were not fitted; the report
+#     prints ours beside the paper's.
 #   - the anchor of the local frame: ENU metres around geo_origin (WGS-84 latitude and
 #     longitude, degrees), placed so that the entrance lies at about the Bridge of the
 #     Americas (8.94 N, 79.56 W).
