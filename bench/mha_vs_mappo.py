@@ -8,7 +8,8 @@ Reported per run: environment steps until the training success rate (last 200 ep
 stochastic policy) first reaches ``--target`` (0.9 unless given; "not reached" otherwise),
 the final training success rate, and the deterministic success rate of the final actor on
 ``--eval-episodes`` fresh seeds. A plot of training success against steps, mean and spread
-over seeds, goes beside the JSON summary.
+over seeds, goes beside the JSON summary (with navigation time and average reward:
+``usv_formation.benchmark.plot_training``, the figure of ``usv-formation benchmark``'s Fig. 8).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ def main(argv=None) -> int:
 
     import torch
 
+    from usv_formation.benchmark import history_rows
     from usv_formation.learn.evaluate import evaluate_followers
     from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer
 
@@ -54,6 +56,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = []
+    rows = []  # every history row, for the plot (usv_formation.benchmark's, as `usv-formation benchmark` fig8)
     for seed in args.seeds:  # alternate the critics so that machine load falls on both alike
         for critic in ("mha", "concat"):
             cfg = MAPPOConfig(n_followers=args.followers, n_dynamic_obstacles=args.obstacles, critic=critic,
@@ -63,6 +66,7 @@ def main(argv=None) -> int:
             ckpt = out / f"{critic}_seed{seed}.pt"
             hist = tr.train(progress=True, checkpoint=ckpt, tensorboard=out / "tb" / f"{critic}_seed{seed}")
             wall = time.time() - t0
+            rows += history_rows("mha_vs_mappo", critic, cfg.algorithm, seed, args.followers, hist)
             ev = evaluate_followers("mha_mappo" if critic == "mha" else "mappo", model=str(ckpt),
                                     n_followers=args.followers, obstacles=args.obstacles,
                                     episodes=args.eval_episodes, seed=900_000 + 1000 * seed)
@@ -77,7 +81,10 @@ def main(argv=None) -> int:
                   f"final training success {hist[-1]['success_rate']:.3f}, eval success {ev['success_rate']:.3f} "
                   f"({wall:.0f} s)", flush=True)
             (out / "summary.json").write_text(json.dumps({"args": vars(args), "runs": runs}, indent=2, default=float))
-    _plot(runs, out / "training_success.png", args)
+    from usv_formation.benchmark import plot_training
+
+    plot_training(rows, out / "training_success.png", f"{args.followers} followers, {args.obstacles} dynamic obstacles",
+                  x="steps", target=args.target)
     for critic in ("mha", "concat"):
         rs = [r for r in runs if r["critic"] == critic]
         parts = []
@@ -90,33 +97,6 @@ def main(argv=None) -> int:
               f", eval success {np.mean([r['eval_success'] for r in rs]):.3f} (mean over seeds)")
     print(f"wrote {out / 'summary.json'} and {out / 'training_success.png'}")
     return 0
-
-
-def _plot(runs, path, args) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for critic, color in (("mha", "tab:red"), ("concat", "tab:blue")):
-        rs = [r for r in runs if r["critic"] == critic]
-        if not rs:
-            continue
-        n = min(len(r["curve"]) for r in rs)
-        steps = np.array([s for s, _ in rs[0]["curve"][:n]])
-        ys = np.array([[v for _, v in r["curve"][:n]] for r in rs], dtype=float)
-        ax.plot(steps, np.nanmean(ys, axis=0), color=color, label=f"{rs[0]['algorithm']} (mean of {len(rs)} seeds)")
-        ax.fill_between(steps, np.nanmin(ys, axis=0), np.nanmax(ys, axis=0), color=color, alpha=0.2)
-    ax.axhline(args.target, color="grey", ls="--", lw=0.8)
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("training success rate (last 200 episodes)")
-    ax.set_title(f"{args.followers} followers, {args.obstacles} dynamic obstacles")
-    ax.set_ylim(0, 1)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 if __name__ == "__main__":

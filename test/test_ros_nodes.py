@@ -190,7 +190,7 @@ def test_episode_tracker_sees_new_episodes_and_rewinds():
 
 
 def test_unknown_policy_names_the_allowed_ones():
-    with pytest.raises(ParameterError, match=r"parameter 'policy'.*allowed: \['gppo', 'los'\]"):
+    with pytest.raises(ParameterError, match=r"parameter 'policy'.*allowed: \[.*'gppo', 'los'.*\]"):
         LEADER_POLICIES.make("gppo_typo")
 
 

@@ -164,8 +164,9 @@ def test_joint_state_message_round_trip():
 # ----------------------------------------------------------------------- node policies in-process (no DDS)
 
 def test_policy_registries_list_the_learned_policies():
-    assert LEADER_POLICIES.names() == ["gppo", "los"]
-    assert FOLLOWER_POLICIES.names() == ["forca", "mappo", "mha_mappo"]
+    # sac, ddpg: test_sb3_leader.py; apf, dwa, fapf (classical baselines): test_ros_baselines.py
+    assert LEADER_POLICIES.names() == ["apf", "ddpg", "dwa", "gppo", "los", "sac"]
+    assert FOLLOWER_POLICIES.names() == ["fapf", "forca", "mappo", "mha_mappo"]
 
 
 def test_gppo_node_policy_drives_like_the_in_process_controller():
@@ -208,6 +209,22 @@ def test_gppo_node_policy_needs_the_rudder_and_refuses_bad_parameters(tmp_path):
         LEADER_POLICIES.make("gppo", model=str(tmp_path / "no_such.pt"))
     with pytest.raises(ParameterError, match="parameter 'speed_limit'"):
         LEADER_POLICIES.make("gppo", speed_limit=7.0)
+    with pytest.raises(ParameterError, match="parameter 'speed_limit'"):
+        LEADER_POLICIES.make("gppo", speed_limit=-1.0)
+
+
+def test_gppo_leader_with_cruise_speed_zero_keeps_still_in_the_node_and_in_process():
+    """Fig. 10's hexagon forms around a stationary virtual leader (cruise_speed 0)."""
+    sc = load_scenario("hexagon")
+    assert sc.cruise_speed == 0.0
+    w = World(sc, 1, seed=0)
+    ctrl = GPPOLeaderController(LEADER_MODEL, w)
+    pol = LEADER_POLICIES.make("gppo", cruise_speed=sc.cruise_speed, goal_radius=sc.goal_radius, vessel_params=VP)
+    for k in range(5):
+        odom, scan = _msgs(w, 0, 0, k)
+        js = cv.joint_state_msg(odom.header.stamp, "leader", w.vessels.rudder[0, 0])
+        assert pol.act(LeaderObservation.from_msgs(odom, scan, w.goal[0], js)) == (0.0, 0.0)
+        np.testing.assert_array_equal(ctrl(w), [[0.0, 0.0]])
 
 
 def _follower_policy(model, fid=1, scenario="triangle_static", name="mha_mappo"):

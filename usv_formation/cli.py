@@ -3,10 +3,13 @@
     usv-formation run --scenario triangle_static --out out/demo   simulate one episode (engine, classical controllers)
     usv-formation ros-run --scenario triangle_static --out out/demo  as ROS 2 processes (shipped models), recorded to a bag
     usv-formation scenarios                                       list the shipped scenarios
+    usv-formation ais-import AIS.csv --out out/ais.yaml           AIS (CSV / NMEA) -> target ships of a scenario (docs/ais.md)
     usv-formation train leader --obstacles 10 --steps 4000000     G-PPO for the virtual leader
     usv-formation train followers --followers 6 --obstacles 5     MHA-MAPPO (--algorithm mappo: MAPPO)
+    usv-formation train leader --algorithm sac --steps 800000     SAC (or ddpg) baseline, stable-baselines3
     usv-formation evaluate --policy gppo --obstacles 1-10         success, time, reward on fresh seeds
     usv-formation evaluate --policy mha_mappo --followers 6 --obstacles 5,10
+    usv-formation benchmark --budget smoke --out out/bench        the paper's Figs. 7-12 into one folder (benchmark.py)
 
 Learned policies default to the models shipped in usv_formation/models (docs/learning.md).
 """
@@ -68,10 +71,50 @@ def _print_summary(summary) -> None:
     print(f"  max speed {summary['max_speed_mps']:.2f} m/s, max rudder {summary['max_rudder_deg']:.1f} deg")
 
 
+# what ``train WHO --algorithm`` accepts per WHO; the first is the default
+TRAIN_ALGORITHMS = {"leader": ("gppo", "sac", "ddpg"), "followers": ("mha_mappo", "mappo")}
+
+
+def _cmd_train_sb3_leader(args) -> int:
+    """``train leader --algorithm sac|ddpg``: stable-baselines3 on the same leader task and rewards as G-PPO."""
+    from .learn.sb3_leader import train_sb3_leader
+
+    for flag, value in (("--init", args.init), ("--resume", args.resume)):
+        if value:
+            print(f"usv-formation: error: {flag} is not supported with --algorithm {args.algorithm} "
+                  "(it is for G-PPO and the followers)", file=sys.stderr)
+            return 2
+    out = args.out or f"out/{args.algorithm}_leader.zip"
+    if Path(out).suffix != ".zip":
+        print(f"usv-formation: error: --out {out!r}: a {args.algorithm} model is an SB3 .zip", file=sys.stderr)
+        return 2
+    overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight,
+                 "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight}
+    tb = args.tensorboard or str(Path(out).with_suffix("")) + "_tb"
+    reproduce = "usv-formation " + " ".join(sys.argv[1:]) if argv_is_cli() else None
+    res = train_sb3_leader(args.algorithm, args.steps, args.seed, out, n_dynamic_obstacles=args.obstacles,
+                           n_envs=args.envs or 16, tensorboard=tb, reward_overrides=overrides, learning_rate=args.lr,
+                           command=reproduce)
+    last = res["history"][-1]
+    print(f"saved {out} (+ .json sidecar, .history.json): {last['steps']} steps, {last['episodes']} episodes, "
+          f"success {last['success_rate']:.3f} over the last 200, {last['wall_s']:.0f} s; "
+          f"TensorBoard: tensorboard --logdir {tb}")
+    return 0
+
+
 def _cmd_train(args) -> int:
     import torch
 
     torch.set_num_threads(1)  # deterministic under the seed; on 2 cores the engine is the bottleneck anyway
+    allowed = TRAIN_ALGORITHMS[args.who]
+    if args.algorithm is None:
+        args.algorithm = allowed[0]
+    elif args.algorithm not in allowed:
+        print(f"usv-formation: error: argument --algorithm: {args.algorithm!r} is not an algorithm for "
+              f"'train {args.who}'; allowed: {list(allowed)}", file=sys.stderr)
+        return 2
+    if args.who == "leader" and args.algorithm in ("sac", "ddpg"):
+        return _cmd_train_sb3_leader(args)
     if args.resume and args.init:
         print("usv-formation: error: --resume and --init exclude each other", file=sys.stderr)
         return 2
@@ -119,6 +162,10 @@ def _obstacle_list(text: str) -> list[int]:
     return [int(x) for x in text.split(",")]
 
 
+# learned leader policies of ``evaluate --policy`` -> their shipped model in usv_formation/models
+LEARNED_LEADERS = {"gppo": "gppo_leader.pt", "sac": "sac_leader.zip", "ddpg": "ddpg_leader.zip"}
+
+
 def _cmd_evaluate(args) -> int:
     from .learn.evaluate import FOLLOWER_POLICIES, evaluate_followers, evaluate_leader
 
@@ -129,7 +176,7 @@ def _cmd_evaluate(args) -> int:
     for n in _obstacle_list(args.obstacles):
         if args.policy in FOLLOWER_POLICIES:
             model = args.model
-            if model is None and args.policy != "forca":
+            if model is None and args.policy not in ("forca", "fapf"):  # the classical ones have none
                 from .learn.policies import shipped_follower_model
 
                 model = str(shipped_follower_model(args.followers, args.policy))
@@ -138,10 +185,10 @@ def _cmd_evaluate(args) -> int:
             label = f"{args.policy} x{args.followers}"
         else:
             model = args.model
-            if model is None and args.policy == "gppo":
+            if model is None and args.policy in LEARNED_LEADERS:
                 from .learn.policies import shipped_model
 
-                model = str(shipped_model("gppo_leader.pt"))
+                model = str(shipped_model(LEARNED_LEADERS[args.policy]))
             r = evaluate_leader(args.policy, model=model, obstacles=n, episodes=args.episodes, seed=args.seed)
             label = args.policy
         rows.append(r)
@@ -159,9 +206,10 @@ def _cmd_evaluate(args) -> int:
             return 2
         side = Path(rows[0]["model"]).with_suffix(".json")
         meta = json.loads(side.read_text())
-        key = "evaluation" if args.policy == "gppo" else f"evaluation_{args.followers}_followers"
+        alone = args.policy in LEARNED_LEADERS  # a leader evaluated on its own
+        key = "evaluation" if alone else f"evaluation_{args.followers}_followers"
         meta[key] = {"command": "usv-formation " + " ".join(sys.argv[1:]) if argv_is_cli() else None,
-                     "deterministic": True, "leader": None if args.policy == "gppo" else args.leader,
+                     "deterministic": True, "leader": None if alone else args.leader,
                      "code_version": code_version(),
                      "per_obstacle_count": {str(r["obstacles"]): {k: v for k, v in r.items() if k not in ("model", "policy")}
                                             for r in rows}}
@@ -186,12 +234,98 @@ def code_version() -> str | None:
     return out.stdout.strip() or None if out.returncode == 0 else None
 
 
+def _cmd_benchmark(args) -> int:
+    """``benchmark``: the paper's comparisons (Figs. 7-12) into one folder (usv_formation/benchmark.py)."""
+    from . import benchmark as bm
+
+    if args.write_results:
+        path = bm.write_results(args.out, args.write_results)
+        print(f"wrote {path} (figures in {Path(path).parent / 'figures' / 'benchmark'}) from {args.out}")
+        return 0
+    if args.budget not in bm.BUDGETS:
+        raise bm.BenchmarkError(f"--budget {args.budget!r} is unknown; allowed: {list(bm.BUDGETS)}")
+    if args.episodes is not None and args.episodes < 1:
+        raise bm.BenchmarkError(f"--episodes must be >= 1, got {args.episodes}")
+    parts = bm.parse_only(args.only)
+    import shlex
+
+    command = "usv-formation " + shlex.join(sys.argv[1:] if args.raw_argv is None else args.raw_argv)
+    run = bm.Benchmark(bm.BUDGETS[args.budget], Path(args.out), seed=args.seed, parts=parts,
+                       fig9_episodes=args.episodes, fig9_models=args.fig9_models, resume=args.resume,
+                       leader_seed=args.fig9_leader_seed, follower_seed=args.fig9_follower_seed, command=command,
+                       progress=not args.no_progress)
+    rc = run.run()
+    print(f"wrote {args.out}/manifest.json and {args.out}/summary.md"
+          + (f"; {run.errors} method(s) failed, see manifest.json 'skipped'" if rc else ""))
+    return rc
+
+
 def _cmd_scenarios(args) -> int:
     from .core.scenario import available_scenarios, load_scenario
 
     for name in available_scenarios():
         print(f"{name:18s} {load_scenario(name).description}")
     return 0
+
+
+def _cmd_ais_import(args) -> int:
+    """``ais-import``: AIS CSV / NMEA -> a scenario YAML with the ships as timed target-ship tracks (docs/ais.md)."""
+    from .core import ais
+
+    keep = ais.AisFilter(
+        start=ais.parse_utc(args.start, "--start") if args.start else None,
+        end=ais.parse_utc(args.end, "--end") if args.end else None,
+        bbox=tuple(ais.parse_numbers(args.bbox, "--bbox", 4, "LAT_MIN,LON_MIN,LAT_MAX,LON_MAX")) if args.bbox else None,
+        mmsi=ais.parse_mmsi_list(args.mmsi),
+    )
+    origin = tuple(ais.parse_numbers(args.origin, "--origin", 2, "LAT,LON")) if args.origin else None
+    origin = ais.resolve_origin(origin, args.template)  # a template's geo_origin fixes the frame
+    size = tuple(ais.parse_numbers(args.default_size, "--default-size", 2, "LENGTH,BEAM in m")) if args.default_size else None
+    if args.max_issues < 0:
+        raise ValueError(f"--max-issues {args.max_issues}: must be >= 0")
+    result = ais.import_ais(args.inputs, fmt=args.format, keep=keep, origin=origin, resample_s=args.resample,
+                            max_gap_s=args.max_gap, max_speed_kn=args.max_speed, default_size=size)
+    out = ais.write_scenario(result, args.out, template=args.template, name=args.name)
+    if args.report:
+        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.report).write_text(json.dumps(ais.report_dict(result, out), indent=2))
+    for line in ais.summary_lines(result, out, max_issues=args.max_issues, template=args.template):
+        print(line)
+    if args.report:
+        print(f"  report: {args.report}")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    """``report BAG``: Table 4, Fig. 13-style snapshots and the run's figures, from a bag alone."""
+    from .report import print_report, report_from_bag
+
+    bag = Path(args.bag)
+    if not bag.exists():
+        raise FileNotFoundError(f"bag {str(bag)!r} does not exist (a rosbag2 directory or an .mcap file)")
+    bag_dir = bag if bag.is_dir() else bag.parent
+    out = Path(args.out) if args.out else bag_dir.parent / "report"
+    r = report_from_bag(bag, out, scenario=args.scenario)
+    print_report(r)
+    print(f"  wrote {out / 'table4.md'}, {out / 'table4.csv'}, {r['snapshots']}, {r['plot']} and {out / 'report.json'}")
+    return 0
+
+
+def _cmd_panama(args) -> int:
+    """``panama``: the README's main job, the Fig. 13 run as ROS processes, recorded, then reported from its bag."""
+    from .report import print_report, report_from_bag
+    from .ros.launch import run_ros_scenario
+
+    out = Path(args.out)
+    s = run_ros_scenario(args.scenario, out, seed=args.seed, disturbance=args.disturbance or "",
+                         timeout_s=args.timeout, leader_policy=args.leader_policy, follower_policy=args.follower_policy)
+    print(f"[panama] {s['outcome']} after {s['time_s']:.1f} s of simulated time, {s['wall_time_s']:.1f} s of wall time; "
+          f"bag {s['bag']}")
+    r = report_from_bag(s["bag"], out / "report")
+    print_report(r)
+    print(f"  wrote {out / 'report' / 'table4.md'} (and .csv), {r['snapshots']}, {r['plot']}")
+    print(f"  replay: replay_node --ros-args -p bag:={s['bag']}   (or `ros2 bag play {s['bag']}` where rosbag2 is installed)")
+    return 0 if s["success"] or not args.require_success else 1
 
 
 def main(argv=None) -> int:
@@ -211,9 +345,9 @@ def main(argv=None) -> int:
     rr.add_argument("--disturbance", choices=["calm", "verification"], default=None)
     rr.add_argument("--out", default="out/ros_run")
     rr.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds")
-    rr.add_argument("--leader-policy", choices=["gppo", "los"], default="gppo",
-                    help="leader_node policy (default: the shipped G-PPO leader)")
-    rr.add_argument("--follower-policy", choices=["mha_mappo", "mappo", "forca"], default="mha_mappo",
+    rr.add_argument("--leader-policy", choices=["gppo", "los", "sac", "ddpg", "apf", "dwa"], default="gppo",
+                    help="leader_node policy (default: the shipped G-PPO leader; sac, ddpg: the shipped SB3 leaders)")
+    rr.add_argument("--follower-policy", choices=["mha_mappo", "mappo", "forca", "fapf"], default="mha_mappo",
                     help="follower_node policy (default: the shipped MHA-MAPPO followers for the scenario's count)")
     rr.add_argument("--require-success", action="store_true", help="exit 1 unless the episode succeeds")
     rr.set_defaults(func=_cmd_ros_run)
@@ -221,9 +355,11 @@ def main(argv=None) -> int:
     t.add_argument("who", choices=["leader", "followers"])
     t.add_argument("--obstacles", type=int, default=10, help="dynamic obstacles per arena (1..10)")
     t.add_argument("--steps", type=int, default=4_000_000, help="environment steps")
-    t.add_argument("--envs", type=int, default=None, help="parallel environments (default 128 leader, 64 followers)")
+    t.add_argument("--envs", type=int, default=None,
+                   help="parallel environments (default 128 leader, 16 leader sac/ddpg, 64 followers)")
     t.add_argument("--followers", type=int, default=6, help="followers: number of followers (2..12)")
-    t.add_argument("--algorithm", choices=["mha_mappo", "mappo"], default="mha_mappo", help="followers: the critic")
+    t.add_argument("--algorithm", choices=sorted({a for v in TRAIN_ALGORITHMS.values() for a in v}), default=None,
+                   help="leader: gppo (default), sac, ddpg (stable-baselines3); followers: mha_mappo (default), mappo")
     t.add_argument("--leader", choices=["gppo", "los"], default="gppo", help="followers: who drives the virtual leader")
     t.add_argument("--leader-model", default=None, help="followers: G-PPO leader model (default: the shipped one)")
     t.add_argument("--pretrain", type=int, default=4, help="followers: DAgger iterations imitating F-ORCA first (0: none)")
@@ -240,9 +376,10 @@ def main(argv=None) -> int:
     t.add_argument("--out", default=None, help="checkpoint path (default out/<algorithm>...pt)")
     t.set_defaults(func=_cmd_train)
     ev = sub.add_parser("evaluate", help="success rate, navigation time, reward, collisions on fresh seeds")
-    ev.add_argument("--policy", choices=["gppo", "los", "mha_mappo", "mappo", "forca"], required=True,
-                    help="leader: gppo, los; followers: mha_mappo, mappo, forca")
-    ev.add_argument("--model", default=None, help="checkpoint (.pt with its .json sidecar); default: the shipped one")
+    ev.add_argument("--policy", choices=["gppo", "los", "sac", "ddpg", "apf", "dwa", "mha_mappo", "mappo", "forca", "fapf"],
+                    required=True, help="leader: gppo, los, sac, ddpg, apf, dwa; followers: mha_mappo, mappo, forca, fapf")
+    ev.add_argument("--model", default=None,
+                    help="checkpoint (.pt, or .zip for sac/ddpg, with its .json sidecar); default: the shipped one")
     ev.add_argument("--followers", type=int, default=6, help="followers: number of followers")
     ev.add_argument("--leader", choices=["gppo", "los"], default="gppo", help="followers: who drives the virtual leader")
     ev.add_argument("--obstacles", default="10", help="N, a list '1,5,10' or a range '1-10'")
@@ -254,6 +391,71 @@ def main(argv=None) -> int:
     ev.set_defaults(func=_cmd_evaluate)
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
     s.set_defaults(func=_cmd_scenarios)
+    rp = sub.add_parser("report", help="Table 4, Fig. 13 snapshots and the run's figures, recomputed from a bag alone")
+    rp.add_argument("bag", help="a recorded run: rosbag2 directory (with metadata.yaml) or .mcap file")
+    rp.add_argument("--scenario", default=None, help="scenario name or YAML (default: the one the bag's sim/status names)")
+    rp.add_argument("--out", default=None, help="output folder (default: 'report' beside the bag)")
+    rp.set_defaults(func=_cmd_report)
+    pa = sub.add_parser("panama", help="main job: the Panama Canal run (Fig. 13) as ROS 2 processes, bag, Table 4 report")
+    pa.add_argument("--out", default="out/panama")
+    pa.add_argument("--scenario", default="panama", help="scenario (default panama; e.g. one made by ais-import)")
+    pa.add_argument("--seed", type=int, default=0)
+    pa.add_argument("--disturbance", choices=["calm", "verification"], default=None,
+                    help="verification: the wind and waves of section 4.1 (default: the scenario's, calm)")
+    pa.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit in seconds")
+    pa.add_argument("--leader-policy", default="gppo", help="leader_node policy (default: the shipped G-PPO leader)")
+    pa.add_argument("--follower-policy", default="mha_mappo", help="follower_node policy (default: shipped MHA-MAPPO)")
+    pa.add_argument("--require-success", action="store_true", help="exit 1 unless the run succeeds")
+    pa.set_defaults(func=_cmd_panama)
+    ai = sub.add_parser("ais-import", help="AIS data (MarineCadastre CSV or NMEA AIVDM/AIVDO) -> a scenario's target ships",
+                        description="Read AIS files, filter, project to ENU metres, split at gaps, resample, and write "
+                                    "a scenario YAML whose target_ships are the tracks (docs/ais.md).")
+    ai.add_argument("inputs", nargs="+", metavar="INPUT", help="AIS files: .csv (MarineCadastre layout) or NMEA text")
+    ai.add_argument("--out", required=True, help="scenario YAML to write")
+    ai.add_argument("--format", choices=["auto", "csv", "nmea"], default="auto",
+                    help="input format (default: told from each file's first line)")
+    ai.add_argument("--start", default=None, help="window start, ISO 8601 (UTC unless a zone is given); scenario t = 0")
+    ai.add_argument("--end", default=None, help="window end, ISO 8601 (UTC unless a zone is given)")
+    ai.add_argument("--bbox", default=None, metavar="LAT_MIN,LON_MIN,LAT_MAX,LON_MAX", help="keep fixes inside this box")
+    ai.add_argument("--mmsi", nargs="+", default=None, help="keep only these ships (space- or comma-separated)")
+    ai.add_argument("--origin", default=None, metavar="LAT,LON",
+                    help="ENU origin (default: the template's geo_origin, else the --bbox centre, else the median "
+                         "of the kept fixes)")
+    ai.add_argument("--resample", type=float, default=10.0, metavar="S",
+                    help="sample period of the tracks in s (default 10; 0: keep the AIS fixes' own times)")
+    ai.add_argument("--max-gap", type=float, default=120.0, metavar="S",
+                    help="longest time between fixes that is interpolated; a longer gap splits the track (default 120)")
+    ai.add_argument("--max-speed", type=float, default=50.0, metavar="KN",
+                    help="faster implied motion between fixes is a jump: stray fix dropped or track split (default 50; 0: off)")
+    ai.add_argument("--default-size", default=None, metavar="LENGTH,BEAM",
+                    help="size (m) for ships whose AIS data has none (default: such ships are left out)")
+    ai.add_argument("--template", default=None,
+                    help="scenario (YAML path or shipped name) to keep, replacing only its target_ships")
+    ai.add_argument("--name", default=None, help="scenario name (default: the template's, else --out's file name)")
+    ai.add_argument("--report", default=None, metavar="FILE.json", help="write settings, counts, ships and all issues")
+    ai.add_argument("--max-issues", type=int, default=20, help="issues printed (all go to --report; default 20)")
+    ai.set_defaults(func=_cmd_ais_import)
+    from .benchmark import BUDGETS, LEADER_SEED_BASE, FOLLOWER_SEED_BASE, PARTS, budget_table
+
+    bmp = sub.add_parser("benchmark", help="the paper's comparisons (Figs. 7-12): curves, tables, ROS scenario bags",
+                         description="Training curves (Figs. 7-8), success and navigation time against obstacles "
+                         "(Fig. 9, CSV/Markdown/PNG) and the scripted scenarios over ROS 2 (Figs. 10-12), with "
+                         "manifest.json and summary.md, into --out. Budgets (per method and seed):\n" + budget_table(),
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    bmp.add_argument("--budget", default="smoke", help=f"one of {list(BUDGETS)} (table above; default smoke)")
+    bmp.add_argument("--out", default="out/benchmark", help="output folder")
+    bmp.add_argument("--seed", type=int, default=0, help="first training seed (the budget's seeds: seed, seed+1, ...)")
+    bmp.add_argument("--only", default=None, help=f"comma-separated parts of {','.join(PARTS)} (default: all)")
+    bmp.add_argument("--episodes", type=int, default=None, help="Fig. 9 episodes per cell (default: the budget's)")
+    bmp.add_argument("--fig9-models", choices=["shipped", "trained"], default="shipped",
+                     help="Fig. 9 evaluates the shipped models, or those fig7/fig8 trained into --out")
+    bmp.add_argument("--fig9-leader-seed", type=int, default=LEADER_SEED_BASE, help="Fig. 9 leader cells: episode k on this + k")
+    bmp.add_argument("--fig9-follower-seed", type=int, default=FOLLOWER_SEED_BASE, help="Fig. 9 follower cells: this + k")
+    bmp.add_argument("--resume", action="store_true", help="reuse the finished runs and cells in --out (same settings)")
+    bmp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    bmp.add_argument("--write-results", default=None, metavar="DOC.md",
+                     help="only write this Markdown document (e.g. docs/results.md) from --out's CSVs and manifest")
+    bmp.set_defaults(func=_cmd_benchmark, raw_argv=list(argv) if argv is not None else None)
     args = ap.parse_args(argv)
     from .core.params import ParameterError
 

@@ -16,10 +16,15 @@ from ..core.gym_env import unit_to_command
 from ..core.tasks import LEADER_OBS, LeaderTask
 from .policies import GPPOLeaderPolicy  # noqa: F401  (re-exported: it used to live here)
 
+SB3_LEADER_POLICIES = ("sac", "ddpg")  # stable-baselines3 baselines (usv_formation.learn.sb3_leader)
+
 
 def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 10, episodes: int = 500,
-                    seed: int = 10_000, scenario: str = "random_arena") -> dict:
-    """Run ``episodes`` episodes of ``policy`` ('gppo' with ``model``, or 'los')."""
+                    seed: int = 10_000, scenario: str = "random_arena", baseline_params=None) -> dict:
+    """Run ``episodes`` episodes of ``policy`` ('gppo' with ``model``, or 'los', 'apf', 'dwa').
+
+    ``baseline_params``: an ``APFParams`` / ``DWAParams`` for 'apf' / 'dwa' (default: the
+    shipped ``params/baselines.yaml``; the tuning script passes its grid points)."""
     task = LeaderTask(scenario, episodes, seed=seed, auto_reset=False, overrides={"n_dynamic_obstacles": obstacles})
     obs = task.reset(seeds=seed + np.arange(episodes))
     if policy == "gppo":
@@ -29,8 +34,19 @@ def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 1
     elif policy == "los":
         los = LOSLeader(task.world)
         act = lambda task, obs: los()  # noqa: E731
+    elif policy in ("apf", "dwa"):
+        from ..core.apf import APFLeader
+        from ..core.dwa import DWALeader
+
+        classical = (APFLeader if policy == "apf" else DWALeader)(task.world, baseline_params)
+        act = lambda task, obs: classical()  # noqa: E731
+    elif policy in SB3_LEADER_POLICIES:  # SAC / DDPG (stable-baselines3); default: the shipped model
+        from .policies import SB3LeaderPolicy, shipped_model
+
+        model = str(model or shipped_model(f"{policy}_leader.zip"))
+        act = SB3LeaderPolicy(model, episodes)
     else:
-        raise ValueError(f"policy {policy!r} is unknown; allowed: ['gppo', 'los']")
+        raise ValueError(f"policy {policy!r} is unknown; allowed: ['gppo', 'los', 'apf', 'dwa', 'sac', 'ddpg']")
     done = np.zeros(episodes, dtype=bool)
     success = np.zeros(episodes, dtype=bool)
     collision = np.zeros(episodes, dtype=bool)
@@ -55,14 +71,15 @@ def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 1
             "average_reward": float(ret.mean())}
 
 
-FOLLOWER_POLICIES = ("mha_mappo", "mappo", "forca")
+FOLLOWER_POLICIES = ("mha_mappo", "mappo", "forca", "fapf")
 
 
 def evaluate_followers(policy: str, *, model: str | None = None, n_followers: int = 6, obstacles: int = 10,
                        episodes: int = 500, seed: int = 10_000, leader: str = "gppo", leader_model: str | None = None,
-                       layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena") -> dict:
+                       layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena",
+                       baseline_params=None) -> dict:
     """Run ``episodes`` formation episodes (episode k on seed + k) with the followers driven by
-    ``policy`` ('mha_mappo' / 'mappo' with ``model``, or 'forca') behind the ``leader``
+    ``policy`` ('mha_mappo' / 'mappo' with ``model``, or 'forca', 'fapf') behind the ``leader``
     ('gppo': the shipped or given G-PPO model; 'los'). Success: the leader at its goal and every
     follower within d_e^2 of its place, with no collision (docs/environments.md)."""
     from types import SimpleNamespace
@@ -81,6 +98,11 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
 
         forca = FORCAFollowers(task.world)
         act = lambda task, obs: forca()  # noqa: E731
+    elif policy == "fapf":  # baseline_params: an FAPFParams (default: params/baselines.yaml)
+        from ..core.fapf import FAPFFollowers
+
+        fapf = FAPFFollowers(task.world, baseline_params)
+        act = lambda task, obs: fapf()  # noqa: E731
     else:
         if not model:
             raise ValueError(f"policy {policy!r} needs --model PATH (a .pt with its .json sidecar)")

@@ -6,6 +6,7 @@ steps and cleared where an episode starts.
 - ``GPPOLeaderController``: the same network driving the virtual leader of a formation task
   (it builds the leader's 31 features from the world itself).
 - ``FollowerPolicy``: the followers' shared MAPPO / MHA-MAPPO actor on (E, N, 36) observations.
+- ``SB3LeaderPolicy``: a SAC / DDPG leader (stable-baselines3 zip) on the leader task's observations.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 
 from ..core.gym_env import unit_to_command
+from ..core.route import RouteTracker, scenario_route
 from ..core.tasks import FOLLOWER_OBS, LEADER_OBS, leader_observation
 from .networks import GaussianGRUActor, GRUActorCritic
 
@@ -84,32 +86,86 @@ class GPPOLeaderController(GPPOLeaderPolicy):
     distance / ``slow_down_distance``), and once within its goal radius it holds there
     (rudder 0, speed 0): the policy was trained on episodes that end at the goal and would
     otherwise circle it, dragging the formation around, and a leader braking from 4 m/s to 0
-    at the goal makes the followers overshoot their places (measured with F-ORCA followers)."""
+    at the goal makes the followers overshoot their places (measured with F-ORCA followers).
 
-    def __init__(self, path: str | Path, world, speed_limit: float | None = None, slow_down_distance: float = 30.0):
+    A scenario with a waypoint path (Panama) is followed by pure pursuit: the goal the policy
+    observes is the path point ``route_lookahead`` metres ahead (:mod:`usv_formation.core.route`);
+    slowing down and holding still refer to the true goal."""
+
+    def __init__(self, path: str | Path, world, speed_limit: float | None = None, slow_down_distance: float = 30.0,
+                 route_lookahead: float = 150.0):
         super().__init__(path, world.n_envs)
         self.world = world
         self.goal_scale = float(self.meta.get("goal_scale", 250.0))
         self.speed_limit = float(world.scenario.cruise_speed if speed_limit is None else speed_limit)
-        if not 0.0 < self.speed_limit <= world.max_speed:
-            raise ValueError(f"leader speed_limit = {self.speed_limit!r} m/s is outside (0, {world.max_speed}] m/s")
+        # 0 is allowed: a leader that keeps still (Fig. 10's hexagon forms around a stationary leader)
+        if not 0.0 <= self.speed_limit <= world.max_speed:
+            raise ValueError(f"leader speed_limit = {self.speed_limit!r} m/s is outside [0, {world.max_speed}] m/s")
         self.arrived = np.zeros(world.n_envs, dtype=bool)
         self.slow_down_distance = float(slow_down_distance)
+        route = scenario_route(world.scenario)
+        self.route = None if route is None else RouteTracker(route, world.n_envs, route_lookahead)
 
     def reset(self, env_mask=None) -> None:
         super().reset(env_mask)
         self.arrived[slice(None) if env_mask is None else np.asarray(env_mask, dtype=bool)] = False
+        if self.route is not None:
+            self.route.reset(env_mask)
 
     def __call__(self, world=None) -> np.ndarray:
         w = world or self.world
         self.arrived |= w.obs["leader_goal_distance"] < w.scenario.goal_radius
-        cmd = unit_to_command(self.act_unit(leader_observation(w, self.goal_scale)), w.vp.action_rudder_max,
+        target = None if self.route is None else self.route.target(w.vessels.eta[:, 0, :2])
+        cmd = unit_to_command(self.act_unit(leader_observation(w, self.goal_scale, target)), w.vp.action_rudder_max,
                               self.speed_limit)
         if self.slow_down_distance > 0:
             near = self.speed_limit * np.clip(w.obs["leader_goal_distance"] / self.slow_down_distance, 0.0, 1.0)
             cmd[:, 1] = np.minimum(cmd[:, 1], near)
         cmd[self.arrived] = 0.0
+        if self.speed_limit == 0.0:
+            cmd[:] = 0.0
         return cmd
+
+
+class SB3LeaderPolicy:
+    """A SAC or DDPG leader trained with stable-baselines3 (:mod:`usv_formation.learn.sb3_leader`):
+    an SB3 ``.zip`` with its JSON sidecar, acting deterministically (SAC: the squashed mean;
+    DDPG: the actor, no noise) on the leader task's 31 features, batched over ``n_envs``. The
+    MLP policies have no memory, so :meth:`reset` has nothing to clear (it exists so that any
+    leader policy can be reset alike)."""
+
+    ALGORITHMS = ("SAC", "DDPG")
+
+    def __init__(self, path: str | Path, n_envs: int = 1):
+        meta = read_sidecar(path)
+        self.meta = meta
+        algorithm = str(meta.get("algorithm", ""))
+        if algorithm not in self.ALGORITHMS:
+            raise ValueError(f"model {path}: sidecar algorithm {algorithm!r} is not an SB3 leader; "
+                             f"allowed: {list(self.ALGORITHMS)}")
+        import stable_baselines3 as sb3  # an optional dependency: only when such a model is loaded
+
+        cls = sb3.SAC if algorithm == "SAC" else sb3.DDPG
+        # the saved learning-rate schedule is a pickled closure: not needed to act, so replaced
+        self.model = cls.load(str(path), device="cpu", custom_objects={"learning_rate": 0.0, "lr_schedule": lambda _: 0.0})
+        self.model.policy.set_training_mode(False)
+        self.algorithm = algorithm.lower()
+        self.n_envs = int(n_envs)
+        self.goal_scale = float(meta.get("goal_scale", 250.0))
+
+    def reset(self, env_mask=None) -> None:
+        """Nothing to forget: the policy is a feed-forward MLP."""
+
+    def act_unit(self, obs: np.ndarray) -> np.ndarray:
+        """Normalised action in [-1, 1]^2 per environment (``obs``: (n, 31))."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[1] != LEADER_OBS:
+            raise ValueError(f"observation must have shape (n, {LEADER_OBS}), got {obs.shape}")
+        a, _ = self.model.predict(obs, deterministic=True)
+        return np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
+
+    def __call__(self, task, obs: np.ndarray) -> np.ndarray:
+        return unit_to_command(self.act_unit(obs), task.rudder_limit, task.speed_limit)
 
 
 class FollowerPolicy:

@@ -56,8 +56,11 @@ Parameters:
 - ``policy`` (string, ``mha_mappo``: the shipped model for the scenario's follower count): from :data:`FOLLOWER_POLICIES`: ``forca`` (above),
   ``mha_mappo`` or ``mappo``: the trained followers' shared actor
   (:class:`LearnedFollowerPolicy`: the 36 training features, with the expected position and
-  ORCA's v_new from the own lidar as in step 3 above, tie-break off). Another policy plugs in
+  ORCA's v_new from the own lidar as in step 3 above, tie-break off); ``fapf``: the F-APF
+  baseline (eqs. 24-25, :func:`fapf_from_senses`: consensus toward the expected position plus
+  repulsion from the own lidar returns; the engine's law for the same state). Another policy plugs in
   by subclassing :class:`FollowerPolicy` and registering it.
+- ``baseline_params`` (``fapf``; file, default the shipped ``params/baselines.yaml``).
 - ``model`` (``mha_mappo`` / ``mappo``; default the shipped
   ``usv_formation/models/<policy>_<F>_followers.pt`` for the scenario's F followers): the
   checkpoint with its JSON sidecar; a missing file stops the node (exit status 2) with the
@@ -96,6 +99,7 @@ from sensor_msgs.msg import JointState, LaserScan
 
 from ..core import formation as fm
 from ..core.controllers import SteeringParams, forca_command
+from ..core.fapf import FAPFParams, fapf_command
 from ..core.orca import orca_velocity
 from ..core.params import ParameterError
 from ..core.scenario import Scenario
@@ -111,6 +115,7 @@ from .leader_node import (
     EpisodeTracker,
     ObservationMatcher,
     PolicyRegistry,
+    _baseline_params,
     declare,
     join_sensed,
     load_common_params,
@@ -124,11 +129,13 @@ __all__ = [
     "FollowerObservation",
     "FollowerPolicy",
     "FORCAPolicy",
+    "FAPFPolicy",
     "LearnedFollowerPolicy",
     "MHAMAPPOFollowerPolicy",
     "MAPPOFollowerPolicy",
     "FollowerNode",
     "forca_from_senses",
+    "fapf_from_senses",
     "follower_offset",
     "make_follower_policy",
     "register_follower_policy",
@@ -277,6 +284,56 @@ class FORCAPolicy(FollowerPolicy):
                                       obs.leader_nu, self.offset[0], self.offset[1], self.fp, self.steering,
                                       self.control_period, self.scan_point_radius, self.stop_speed,
                                       self.deadlock_bias_deg)
+        return self.last["rudder"], self.last["speed"]
+
+
+def fapf_from_senses(eta, nu, ranges, beam_angles, range_max: float, leader_eta, leader_nu, offset_d: float,
+                     offset_theta: float, fp: FormationParams, steering: SteeringParams, params) -> dict[str, Any]:
+    """F-APF (eqs. 24-25, :func:`usv_formation.core.fapf.fapf_command`) for one follower from its
+    own odometry and lidar and the leader's odometry.
+
+    The expected position and the path direction ``chi`` come from the leader's odometry as in
+    :func:`forca_from_senses` (eqs. 2-3); the leader's velocity is its body velocity turned into
+    the map frame; the repulsion is from the own lidar returns, exactly the engine's input (its
+    ``follower_scan``), so for the same state this equals the engine's
+    :class:`~usv_formation.core.fapf.FAPFFollowers`, obstacles in range or not. Returns ``rudder``,
+    ``speed``, ``velocity`` (the eq. 25 velocity after the speed limit), ``expected``, ``chi``.
+    """
+    eta = np.asarray(eta, dtype=float)
+    leader_eta = np.asarray(leader_eta, dtype=float)
+    leader_nu = np.asarray(leader_nu, dtype=float)
+    chi = float(fm.path_direction(leader_eta, leader_nu, fp.min_course_speed))
+    expected = fm.expected_positions(leader_eta[:2], np.asarray(chi), np.array([offset_d]),
+                                     np.array([offset_theta]))[0]
+    lead_v = body_to_world(leader_eta[2], leader_nu[:2])
+    rudder, speed, v = fapf_command(eta, np.asarray(nu, dtype=float), np.asarray(ranges, dtype=float), expected,
+                                    lead_v, chi, params, steering, range_max, np.asarray(beam_angles, dtype=float))
+    return {"rudder": float(rudder), "speed": float(speed), "velocity": v, "expected": expected, "chi": chi}
+
+
+@register_follower_policy("fapf")
+class FAPFPolicy(FollowerPolicy):
+    """The paper's F-APF baseline (eqs. 24-25) from the follower's own senses (:func:`fapf_from_senses`).
+
+    Node parameter ``baseline_params`` (file; default the shipped ``params/baselines.yaml``,
+    section ``fapf``). Knows no other follower's position: they are seen, and repelled, by the
+    lidar only (as in the engine's F-APF)."""
+
+    def __init__(self, *, offset: tuple[float, float], formation_params: FormationParams, steering: SteeringParams,
+                 node: Node | None = None, params_file: str | None = None, **_ignored: Any):
+        self.params = _baseline_params(node, params_file, FAPFParams)
+        self.offset = (float(offset[0]), float(offset[1]))
+        self.fp = formation_params
+        self.steering = steering
+        self.last: dict[str, Any] | None = None
+
+    def reset(self) -> None:
+        self.last = None
+
+    def act(self, obs: FollowerObservation) -> tuple[float, float]:
+        self.last = fapf_from_senses(obs.eta, obs.nu, obs.ranges, obs.beam_angles, obs.range_max, obs.leader_eta,
+                                     obs.leader_nu, self.offset[0], self.offset[1], self.fp, self.steering,
+                                     self.params)
         return self.last["rudder"], self.last["speed"]
 
 

@@ -6,7 +6,7 @@ It sees what the leader itself senses and answers every observation with a comma
                 leader/scan  (sensor_msgs/LaserScan)   own lidar, 24 beams
                 leader/goal  (geometry_msgs/PoseStamped)
                 leader/joint_states (sensor_msgs/JointState)  actual rudder angle; only for
-                                                        policies that observe it (``gppo``)
+                                                        policies that observe it (learned ones)
     publishes   leader/cmd   (sensor_msgs/JointState)  [rudder, surge], stamped with the
                                                         stamp of the observation it answers
 
@@ -31,17 +31,27 @@ Parameters:
 
 - ``policy`` (string, ``gppo``: the shipped G-PPO leader): the decision maker, from :data:`LEADER_POLICIES`:
   ``los``: line-of-sight waypoint guidance (:func:`usv_formation.core.controllers.los_command`);
+  ``apf``, ``dwa``: the classical collision-avoidance baselines, artificial potential field and
+  dynamic window approach (:func:`usv_formation.core.apf.apf_command`,
+  :func:`usv_formation.core.dwa.dwa_command`, the engine's laws on the node's own odometry, scan
+  and goal; they steer for the goal, not along a waypoint path; parameters from the file in
+  ``baseline_params``, default the shipped ``params/baselines.yaml``; ``dwa`` also reads
+  ``control_period``, s, default the scenario's or 0.5);
   ``gppo``: the trained G-PPO leader (:class:`GPPOPolicy`), which behaves as
   :class:`usv_formation.learn.policies.GPPOLeaderController` does in-process: GRU memory
   carried between steps and cleared at a new episode, speed range [0, ``speed_limit``], slowing
   down within ``slow_down_distance`` of the goal, and a hold (rudder 0, speed 0) once within
   ``goal_radius`` of it.
+  ``sac``, ``ddpg``: the SAC / DDPG leaders trained with stable-baselines3 (shipped
+  ``usv_formation/models/sac_leader.zip``, ``ddpg_leader.zip``), driven as ``gppo`` is (same
+  observation, speed range, slow-down and hold).
   Another policy plugs in by subclassing :class:`LeaderPolicy` and registering it with
   :func:`register_leader_policy`; an unknown name is refused, listing the known ones.
-- ``model`` (``gppo`` only; default the shipped ``usv_formation/models/gppo_leader.pt``): the
+- ``model`` (learned policies only; default the shipped ``usv_formation/models/gppo_leader.pt``,
+  ``sac_leader.zip`` or ``ddpg_leader.zip``): the
   checkpoint, with its JSON sidecar beside it; a missing file stops the node (exit status 2,
   naming the parameter and the path).
-- ``speed_limit`` (``gppo`` only; m/s, default ``cruise_speed``): top of the speed range.
+- ``speed_limit`` (learned policies only; m/s, default ``cruise_speed``): top of the speed range.
 - ``scenario`` (string, optional): scenario name or file; gives the leader's waypoint path,
   its goal until a ``leader/goal`` arrives, and the defaults of ``cruise_speed``,
   ``goal_radius``. Without it the leader steers straight for the goal. If a goal arrives that
@@ -83,7 +93,10 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState, LaserScan
 from std_msgs.msg import String
 
+from ..core.apf import APFParams, apf_command
 from ..core.controllers import SteeringParams, los_command, los_waypoint_index
+from ..core.dwa import DWAParams, dwa_command
+from ..core.route import RouteTracker, scenario_route
 from ..core.params import ParameterError
 from ..core.scenario import Scenario, load_scenario
 from ..core.vessel import VesselParams
@@ -95,7 +108,11 @@ __all__ = [
     "LeaderObservation",
     "LeaderPolicy",
     "LOSPolicy",
+    "APFPolicy",
+    "DWAPolicy",
     "GPPOPolicy",
+    "SACPolicy",
+    "DDPGPolicy",
     "LeaderNode",
     "EpisodeTracker",
     "ObservationMatcher",
@@ -238,6 +255,73 @@ class LOSPolicy(LeaderPolicy):
         return float(rudder), float(speed)
 
 
+def _baseline_params(node: Node | None, params_file: str | None, cls):
+    """The classical baseline's parameters from the node parameter ``baseline_params`` (a file;
+    default the shipped ``params/baselines.yaml``), or from ``params_file`` without a node."""
+    if node is not None:
+        params_file = declare(node, "baseline_params", "", str,
+                              "classical baselines' parameter file (default: shipped params/baselines.yaml)")
+    try:
+        return cls.from_file(params_file or None)
+    except ParameterError as e:
+        raise ParameterError(f"parameter 'baseline_params': {e}") from None
+
+
+@register_leader_policy("apf")
+class APFPolicy(LeaderPolicy):
+    """Artificial potential field (:func:`usv_formation.core.apf.apf_command`), the engine's
+    :class:`~usv_formation.core.apf.APFLeader` law on the node's own odometry, scan and goal.
+
+    Steers for the goal (a scenario's waypoint path is not followed: the method's attraction is
+    to the goal). Parameters: section ``apf`` of the file in node parameter ``baseline_params``;
+    ``cruise_speed`` and ``goal_radius`` are the node's (default the scenario's, as the engine)."""
+
+    def __init__(self, *, steering: SteeringParams, node: Node | None = None, params_file: str | None = None,
+                 cruise_speed: float = 4.0, goal_radius: float = 10.0, **_ignored: Any):
+        self.params = _baseline_params(node, params_file, APFParams)
+        self.steering = steering
+        self.cruise_speed = float(cruise_speed)
+        self.goal_radius = float(goal_radius)
+
+    def act(self, obs: LeaderObservation) -> tuple[float, float]:
+        rudder, speed = apf_command(obs.eta, obs.nu, obs.ranges, obs.goal, self.cruise_speed, self.goal_radius,
+                                    self.params, self.steering, obs.range_max)
+        return float(rudder), float(speed)
+
+
+@register_leader_policy("dwa")
+class DWAPolicy(LeaderPolicy):
+    """Dynamic window approach (:func:`usv_formation.core.dwa.dwa_command`), the engine's
+    :class:`~usv_formation.core.dwa.DWALeader` law on the node's own odometry, scan and goal.
+
+    Steers for the goal (no waypoint path). Parameters: section ``dwa`` of the file in node
+    parameter ``baseline_params``, and ``control_period`` (s; default the scenario's, or 0.5): the
+    time over which the dynamic window is reachable, the sim's step."""
+
+    def __init__(self, *, steering: SteeringParams, node: Node | None = None, params_file: str | None = None,
+                 cruise_speed: float = 4.0, goal_radius: float = 10.0, scenario: Scenario | None = None,
+                 control_period: float | None = None, **_ignored: Any):
+        self.params = _baseline_params(node, params_file, DWAParams)
+        dt = control_period if control_period is not None else (scenario.control_period if scenario else 0.5)
+        if node is not None:
+            dt = declare(node, "control_period", float(dt), float, "s; DWA's dynamic window spans one period")
+        if not (math.isfinite(dt) and dt > 0):
+            raise ParameterError(f"parameter 'control_period' must be a number > 0 s, got {dt}")
+        if not (math.isfinite(cruise_speed) and cruise_speed > 0):
+            raise ParameterError(f"parameter 'cruise_speed' must be > 0 m/s for DWA, got {cruise_speed}")
+        self.control_period = float(dt)
+        self.steering = steering
+        self.cruise_speed = float(cruise_speed)
+        self.goal_radius = float(goal_radius)
+        self.last_plan: dict | None = None
+
+    def act(self, obs: LeaderObservation) -> tuple[float, float]:
+        rudder, speed, self.last_plan = dwa_command(obs.eta, obs.nu, obs.ranges, obs.goal, self.cruise_speed,
+                                                    self.goal_radius, self.params, self.steering,
+                                                    self.control_period, obs.range_max)
+        return float(rudder[0]), float(speed[0])
+
+
 def _check_model_file(path: str, what: str, hint: str = "") -> Path:
     """The ``model`` parameter's file and its JSON sidecar must exist: else a ParameterError naming both."""
     p = Path(path).expanduser()
@@ -269,31 +353,42 @@ class GPPOPolicy(LeaderPolicy):
     """
 
     needs_rudder = True
+    what = "G-PPO leader"  # in parameter descriptions and errors
+    model_file = "gppo_leader.pt"  # the shipped model in usv_formation/models
+
+    @staticmethod
+    def _load_net(path: Path):
+        from ..learn.policies import GPPOLeaderPolicy  # noqa: PLC0415 - torch only when used
+
+        return GPPOLeaderPolicy(path, n_envs=1)
 
     def __init__(self, *, node: Node | None = None, model: str | None = None, speed_limit: float | None = None,
                  cruise_speed: float = 4.0, goal_radius: float = 10.0, slow_down_distance: float = 30.0,
-                 vessel_params: VesselParams | None = None, **_ignored: Any):
-        from ..learn.policies import GPPOLeaderPolicy, shipped_model  # noqa: PLC0415 - torch only when used
+                 vessel_params: VesselParams | None = None, scenario: Scenario | None = None,
+                 route_lookahead: float = 150.0, **_ignored: Any):
+        from ..learn.policies import shipped_model  # noqa: PLC0415 - torch only when used
 
         vp = vessel_params or VesselParams.from_file()
-        default = str(shipped_model("gppo_leader.pt"))
+        default = str(shipped_model(self.model_file))
         if node is not None:
-            model = declare(node, "model", default, str, "G-PPO leader checkpoint (.pt with its .json sidecar)")
+            model = declare(node, "model", default, str,
+                            f"{self.what} checkpoint ({Path(self.model_file).suffix} with its .json sidecar)")
             speed_limit = declare(node, "speed_limit", float(cruise_speed), float,
                                   "m/s; the policy's speed range is scaled to [0, speed_limit]")
-        path = _check_model_file(model or default, "G-PPO leader")
+        path = _check_model_file(model or default, self.what)
         self.speed_limit = float(cruise_speed if speed_limit is None else speed_limit)
-        if not (math.isfinite(self.speed_limit) and 0.0 < self.speed_limit <= vp.action_speed_max):
-            raise ParameterError(f"parameter 'speed_limit' must be in (0, {vp.action_speed_max}] m/s, "
+        # 0 is allowed: a leader that keeps still (Fig. 10's hexagon forms around a stationary leader)
+        if not (math.isfinite(self.speed_limit) and 0.0 <= self.speed_limit <= vp.action_speed_max):
+            raise ParameterError(f"parameter 'speed_limit' must be in [0, {vp.action_speed_max}] m/s, "
                                  f"got {self.speed_limit}")
         if node is not None:
             import torch  # noqa: PLC0415
 
             torch.set_num_threads(1)  # one small GRU per step: threads only add latency
         try:
-            self.net = GPPOLeaderPolicy(path, n_envs=1)
+            self.net = self._load_net(path)
         except Exception as exc:  # a wrong or corrupt checkpoint
-            raise ParameterError(f"parameter 'model': cannot load G-PPO leader model {str(path)!r}: {exc}") from None
+            raise ParameterError(f"parameter 'model': cannot load {self.what} model {str(path)!r}: {exc}") from None
         self.model_path = path
         self.goal_scale = float(self.net.meta.get("goal_scale", 250.0))
         self.goal_radius = float(goal_radius)
@@ -302,6 +397,8 @@ class GPPOPolicy(LeaderPolicy):
         self.rudder_norm = float(vp.rudder_max)
         self.arrived = False
         self.steps = 0  # observations acted on since the last reset
+        route = scenario_route(scenario) if scenario is not None else None
+        self.route = None if route is None else RouteTracker(route, 1, route_lookahead)
         # warm-up: the first real observation should not pay for torch's lazy initialisation
         self.net.act_unit(np.zeros((1, 31), dtype=np.float32))
         self.reset()
@@ -310,14 +407,23 @@ class GPPOPolicy(LeaderPolicy):
         self.net.reset()
         self.arrived = False
         self.steps = 0
+        if self.route is not None:
+            self.route.reset()
+
+    def observed_goal(self, obs: LeaderObservation) -> np.ndarray:
+        """The goal the policy is shown: the route's pure-pursuit point when the scenario gives a
+        waypoint path ending at this goal (as :class:`GPPOLeaderController` does), else the goal."""
+        if self.route is not None and np.allclose(self.route.points[-1], obs.goal, atol=1e-3):
+            return self.route.target(np.asarray(obs.eta[:2], dtype=float)[None])[0]
+        return obs.goal
 
     def observation(self, obs: LeaderObservation) -> np.ndarray:
         from .observations import leader_observation_from_state  # noqa: PLC0415
 
         if not math.isfinite(obs.rudder):
-            raise ValueError("the G-PPO leader needs the actual rudder angle (leader/joint_states)")
-        return leader_observation_from_state(obs.eta, obs.nu, obs.ranges, obs.goal, obs.rudder, self.goal_scale,
-                                             rudder_max=self.rudder_norm)
+            raise ValueError(f"the {self.what} needs the actual rudder angle (leader/joint_states)")
+        return leader_observation_from_state(obs.eta, obs.nu, obs.ranges, self.observed_goal(obs), obs.rudder,
+                                             self.goal_scale, rudder_max=self.rudder_norm)
 
     def act(self, obs: LeaderObservation) -> tuple[float, float]:
         from ..core.gym_env import unit_to_command  # noqa: PLC0415
@@ -330,13 +436,43 @@ class GPPOPolicy(LeaderPolicy):
         self.arrived |= dist < self.goal_radius
         a = self.net.act_unit(x[None])
         self.steps += 1
-        if self.arrived:
+        if self.arrived or self.speed_limit == 0.0:  # at the goal, or told to keep still: hold
             return 0.0, 0.0
         cmd = unit_to_command(a, self.rudder_limit, self.speed_limit)[0]
         speed = float(cmd[1])
         if self.slow_down_distance > 0:
             speed = min(speed, self.speed_limit * min(max(dist / self.slow_down_distance, 0.0), 1.0))
         return float(cmd[0]), speed
+
+
+class _SB3Policy(GPPOPolicy):
+    """A SAC / DDPG leader trained with stable-baselines3 (:class:`usv_formation.learn.policies.SB3LeaderPolicy`).
+
+    For parity with the ``gppo`` node policy it is driven exactly as that one is: the same 31
+    features (hence it too needs ``leader/joint_states``), the speed range scaled to
+    [0, ``speed_limit``] (default ``cruise_speed``), the slow-down near the goal and the hold
+    once there; only the network differs (a feed-forward MLP: :meth:`reset` has no memory to
+    clear). Node parameters ``model`` (default the shipped ``usv_formation/models/<name>_leader.zip``,
+    its JSON sidecar next to it) and ``speed_limit``, as for ``gppo``.
+    """
+
+    @staticmethod
+    def _load_net(path: Path):
+        from ..learn.policies import SB3LeaderPolicy  # noqa: PLC0415 - stable-baselines3 only when used
+
+        return SB3LeaderPolicy(path, n_envs=1)
+
+
+@register_leader_policy("sac")
+class SACPolicy(_SB3Policy):
+    what = "SAC leader"
+    model_file = "sac_leader.zip"
+
+
+@register_leader_policy("ddpg")
+class DDPGPolicy(_SB3Policy):
+    what = "DDPG leader"
+    model_file = "ddpg_leader.zip"
 
 
 # ---------------------------------------------------------------------------------------------
