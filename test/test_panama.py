@@ -314,3 +314,14 @@ def test_ais_import_into_the_panama_template_rebuilds_its_ships(tmp_path):
         assert (ship.length, ship.beam) == (ref.length, ref.beam)
         t = np.linspace(ref.times[0], ref.times[-1], 7)
         np.testing.assert_allclose(ship.state(t)[0], ref.state(t)[0], atol=0.5)
+
+
+def test_cli_policy_choices_are_the_nodes_registries():
+    """`ros-run` / `panama` refuse a policy name before starting any process; the names they
+    accept are exactly those the nodes know."""
+    from usv_formation.cli import ROS_FOLLOWER_POLICIES, ROS_LEADER_POLICIES
+    from usv_formation.ros.follower_node import FOLLOWER_POLICIES
+    from usv_formation.ros.leader_node import LEADER_POLICIES
+
+    assert sorted(ROS_LEADER_POLICIES) == sorted(LEADER_POLICIES.names())
+    assert sorted(ROS_FOLLOWER_POLICIES) == sorted(FOLLOWER_POLICIES.names())

@@ -22,6 +22,11 @@ import sys
 from pathlib import Path
 
 
+# the nodes' policy values (leader_node / follower_node registries), checked here before any process starts
+ROS_LEADER_POLICIES = ["gppo", "los", "sac", "ddpg", "apf", "dwa"]
+ROS_FOLLOWER_POLICIES = ["mha_mappo", "mappo", "forca", "fapf"]
+
+
 def _cmd_run(args) -> int:
     from tqdm import tqdm
 
@@ -345,9 +350,9 @@ def main(argv=None) -> int:
     rr.add_argument("--disturbance", choices=["calm", "verification"], default=None)
     rr.add_argument("--out", default="out/ros_run")
     rr.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds")
-    rr.add_argument("--leader-policy", choices=["gppo", "los", "sac", "ddpg", "apf", "dwa"], default="gppo",
+    rr.add_argument("--leader-policy", choices=ROS_LEADER_POLICIES, default="gppo",
                     help="leader_node policy (default: the shipped G-PPO leader; sac, ddpg: the shipped SB3 leaders)")
-    rr.add_argument("--follower-policy", choices=["mha_mappo", "mappo", "forca", "fapf"], default="mha_mappo",
+    rr.add_argument("--follower-policy", choices=ROS_FOLLOWER_POLICIES, default="mha_mappo",
                     help="follower_node policy (default: the shipped MHA-MAPPO followers for the scenario's count)")
     rr.add_argument("--require-success", action="store_true", help="exit 1 unless the episode succeeds")
     rr.set_defaults(func=_cmd_ros_run)
@@ -403,8 +408,10 @@ def main(argv=None) -> int:
     pa.add_argument("--disturbance", choices=["calm", "verification"], default=None,
                     help="verification: the wind and waves of section 4.1 (default: the scenario's, calm)")
     pa.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit in seconds")
-    pa.add_argument("--leader-policy", default="gppo", help="leader_node policy (default: the shipped G-PPO leader)")
-    pa.add_argument("--follower-policy", default="mha_mappo", help="follower_node policy (default: shipped MHA-MAPPO)")
+    pa.add_argument("--leader-policy", choices=ROS_LEADER_POLICIES, default="gppo",
+                    help="leader_node policy (default: the shipped G-PPO leader)")
+    pa.add_argument("--follower-policy", choices=ROS_FOLLOWER_POLICIES, default="mha_mappo",
+                    help="follower_node policy (default: the shipped MHA-MAPPO followers)")
     pa.add_argument("--require-success", action="store_true", help="exit 1 unless the run succeeds")
     pa.set_defaults(func=_cmd_panama)
     ai = sub.add_parser("ais-import", help="AIS data (MarineCadastre CSV or NMEA AIVDM/AIVDO) -> a scenario's target ships",
