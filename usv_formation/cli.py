@@ -333,6 +333,22 @@ def _cmd_panama(args) -> int:
     return 0 if s["success"] or not args.require_success else 1
 
 
+def _ros_run_arguments(p: argparse.ArgumentParser, *, scenario: str, out: str, timeout: float) -> None:
+    """The options of a scenario run as ROS processes (``ros-run``, ``panama``)."""
+    p.add_argument("--scenario", default=scenario, help=f"scenario name or YAML path (default {scenario}; "
+                   "e.g. one made by ais-import)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--disturbance", choices=["calm", "verification"], default=None,
+                   help="verification: the wind and waves of section 4.1 (default: the scenario's, calm)")
+    p.add_argument("--out", default=out)
+    p.add_argument("--timeout", type=float, default=timeout, help="wall-clock limit in seconds")
+    p.add_argument("--leader-policy", choices=ROS_LEADER_POLICIES, default="gppo",
+                   help="leader_node policy (default: the shipped G-PPO leader; sac, ddpg: the shipped SB3 leaders)")
+    p.add_argument("--follower-policy", choices=ROS_FOLLOWER_POLICIES, default="mha_mappo",
+                   help="follower_node policy (default: the shipped MHA-MAPPO followers for the scenario's count)")
+    p.add_argument("--require-success", action="store_true", help="exit 1 unless the run succeeds")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="usv-formation", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -345,16 +361,7 @@ def main(argv=None) -> int:
     r.add_argument("--require-success", action="store_true", help="exit 1 unless the episode succeeds")
     r.set_defaults(func=_cmd_run)
     rr = sub.add_parser("ros-run", help="run a scenario as ROS 2 processes (sim, leader, followers), record a bag, report")
-    rr.add_argument("--scenario", default="triangle_static", help="scenario name or YAML path")
-    rr.add_argument("--seed", type=int, default=0)
-    rr.add_argument("--disturbance", choices=["calm", "verification"], default=None)
-    rr.add_argument("--out", default="out/ros_run")
-    rr.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds")
-    rr.add_argument("--leader-policy", choices=ROS_LEADER_POLICIES, default="gppo",
-                    help="leader_node policy (default: the shipped G-PPO leader; sac, ddpg: the shipped SB3 leaders)")
-    rr.add_argument("--follower-policy", choices=ROS_FOLLOWER_POLICIES, default="mha_mappo",
-                    help="follower_node policy (default: the shipped MHA-MAPPO followers for the scenario's count)")
-    rr.add_argument("--require-success", action="store_true", help="exit 1 unless the episode succeeds")
+    _ros_run_arguments(rr, scenario="triangle_static", out="out/ros_run", timeout=600.0)
     rr.set_defaults(func=_cmd_ros_run)
     t = sub.add_parser("train", help="train a policy in-process on the batched engine")
     t.add_argument("who", choices=["leader", "followers"])
@@ -402,17 +409,7 @@ def main(argv=None) -> int:
     rp.add_argument("--out", default=None, help="output folder (default: 'report' beside the bag)")
     rp.set_defaults(func=_cmd_report)
     pa = sub.add_parser("panama", help="main job: the Panama Canal run (Fig. 13) as ROS 2 processes, bag, Table 4 report")
-    pa.add_argument("--out", default="out/panama")
-    pa.add_argument("--scenario", default="panama", help="scenario (default panama; e.g. one made by ais-import)")
-    pa.add_argument("--seed", type=int, default=0)
-    pa.add_argument("--disturbance", choices=["calm", "verification"], default=None,
-                    help="verification: the wind and waves of section 4.1 (default: the scenario's, calm)")
-    pa.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit in seconds")
-    pa.add_argument("--leader-policy", choices=ROS_LEADER_POLICIES, default="gppo",
-                    help="leader_node policy (default: the shipped G-PPO leader)")
-    pa.add_argument("--follower-policy", choices=ROS_FOLLOWER_POLICIES, default="mha_mappo",
-                    help="follower_node policy (default: the shipped MHA-MAPPO followers)")
-    pa.add_argument("--require-success", action="store_true", help="exit 1 unless the run succeeds")
+    _ros_run_arguments(pa, scenario="panama", out="out/panama", timeout=1800.0)
     pa.set_defaults(func=_cmd_panama)
     ai = sub.add_parser("ais-import", help="AIS data (MarineCadastre CSV or NMEA AIVDM/AIVDO) -> a scenario's target ships",
                         description="Read AIS files, filter, project to ENU metres, split at gaps, resample, and write "

@@ -15,6 +15,15 @@ from .core.geometry import box_corners  # noqa: E402
 from .core.rollout import Trajectory  # noqa: E402
 
 
+def _save(fig, path: str | Path, dpi: int) -> Path:
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def plot_run(traj: Trajectory, path: str | Path, title: str | None = None) -> Path:
     """Write the four-panel figure of a run to ``path`` (PNG) and return the path."""
     a = traj.arrays()
@@ -79,12 +88,7 @@ def plot_run(traj: Trajectory, path: str | Path, title: str | None = None) -> Pa
     for x in (ax1, ax2, ax3):
         x.grid(alpha=0.3)
     ax1.legend(fontsize=7, ncol=4)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 def _clock_label(start_clock: str, t: float) -> str:
@@ -151,9 +155,4 @@ def plot_snapshots(traj: Trajectory, path: str | Path, n: int = 8, half_width: f
         axes[p // cols, p % cols].axis("off")
     axes[0, 0].legend(fontsize=7, loc="upper right")
     fig.suptitle(f"{sc.name}: {traj.outcome} after {t[-1]:.0f} s (x east, y north, m)")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=100)
