@@ -199,3 +199,21 @@ def test_bad_input_is_a_clear_error(argv, message, tmp_path, capsys):
 def test_write_results_needs_a_benchmark_folder(tmp_path, capsys):
     assert main(["benchmark", "--out", str(tmp_path), "--write-results", str(tmp_path / "r.md")]) == 2
     assert "holds no manifest.json" in capsys.readouterr().err
+
+
+def test_ranking_checks_the_paper_claims_from_the_csv(tmp_path):
+    """The ranking in docs/results.md is computed from the Fig. 9 CSV, and says when a claim
+    cannot be checked instead of calling it true."""
+    from usv_formation.benchmark import ranking_markdown
+
+    head = "figure,method,label,obstacles,episodes,success_rate,status\n"
+    rows = ["fig9_leader,gppo,G-PPO,10,500,0.9,ok", "fig9_leader,sac,SAC,10,500,0.95,ok",
+            "fig9_leader,ddpg,DDPG,10,500,0.4,ok", "fig9_leader,apf,APF,10,500,0.6,ok",
+            "fig9_leader,dwa,DWA,10,500,0.7,ok", "fig9_leader,gppo,G-PPO,1,500,1.0,ok"]
+    (tmp_path / "fig9_leader.csv").write_text(head + "\n".join(rows) + "\n")
+    (tmp_path / "fig9_follower_methods.csv").write_text(
+        head + "fig9_follower_methods,mha_mappo,MHA-MAPPO,10,500,0.2,ok\nfig9_follower_methods,mappo,MAPPO,10,500,0.1,ok\n")
+    text = "\n".join(ranking_markdown(tmp_path))
+    assert "SAC 0.950 > G-PPO 0.900 > DWA 0.700 > APF 0.600 > DDPG 0.400" in text
+    assert "does not hold here: it beats DDPG, APF, DWA; it does not beat SAC" in text
+    assert "claim for MHA-MAPPO cannot be checked: no result for forca, fapf" in text

@@ -873,10 +873,52 @@ def render_markdown(out: str | Path, image_prefix: str = "", title: str = "Bench
             png = f"{folder}/{s.get('scenario', info['scenario'])}.png"
             if (out / png).exists():
                 lines += [f"![{p}]({image_prefix}{png})", ""]
+    lines += ranking_markdown(out)
     if man.get("skipped"):
         lines += ["## Skipped", ""] + [f"- {s['part']} {s['method']} ({s['kind']}): {s['reason']}" for s in man["skipped"]]
         lines.append("")
     return "\n".join(lines)
+
+
+# the paper's claims (section 4.3): its method first, then the methods it claims to beat
+PAPER_CLAIMS = (("fig9_leader", "gppo", ("sac", "ddpg", "apf", "dwa")),
+                ("fig9_follower_methods", "mha_mappo", ("mappo", "forca", "fapf")))
+
+
+def ranking_markdown(out: str | Path, obstacles: int = 10) -> list[str]:
+    """Markdown lines ranking the Fig. 9 methods by success at ``obstacles`` dynamic obstacles and
+    checking the paper's claims against them; computed from the CSVs, nothing typed in."""
+    out = Path(out)
+    lines: list[str] = []
+    for name, ours, rivals in PAPER_CLAIMS:
+        path = out / f"{name}.csv"
+        if not path.exists():
+            continue
+        rows = [r for r in read_csv(path) if r.get("status") == "ok" and int(r["obstacles"]) == obstacles]
+        if not rows:
+            continue
+        rate = {r["method"]: float(r["success_rate"]) for r in rows}
+        label = {r["method"]: r["label"] for r in rows}
+        order = sorted(rate, key=lambda m: -rate[m])
+        if not lines:
+            lines += [f"## Ranking at {obstacles} dynamic obstacles, and the paper's claims", ""]
+        episodes = rows[0]["episodes"]
+        lines.append(f"{'Leaders' if name == 'fig9_leader' else 'Followers (6)'}, success rate over {episodes} "
+                     "episodes: " + " > ".join(f"{label[m]} {rate[m]:.3f}" for m in order) + ".")
+        missing = [m for m in rivals if m not in rate]
+        if ours not in rate or missing:
+            lines.append(f"The paper's claim for {label.get(ours, ours)} cannot be checked: no result for "
+                         + ", ".join([ours] * (ours not in rate) + missing) + ".")
+        else:
+            beaten = [m for m in rivals if rate[ours] > rate[m]]
+            not_beaten = [m for m in rivals if rate[ours] <= rate[m]]
+            verdict = "holds" if not not_beaten else "does not hold"
+            lines.append(f"The paper's claim that {label[ours]} beats " + ", ".join(label[m] for m in rivals)
+                         + f" {verdict} here: it beats " + (", ".join(label[m] for m in beaten) or "none of them")
+                         + ("" if not not_beaten else "; it does not beat " + ", ".join(label[m] for m in not_beaten))
+                         + ".")
+        lines.append("")
+    return lines
 
 
 def write_results(out: str | Path, results_md: str | Path) -> Path:
