@@ -93,6 +93,11 @@ def test_training_curves(smoke):
         _png_ok(out / f"fig8_{n}_followers.png")
     for key, seeds in man["parts"]["fig8"]["models"].items():
         assert all(Path(p).exists() and Path(p).with_suffix(".json").exists() for p in seeds.values()), key
+    # the shipped 6-follower models' own training curves (their history files), both critics
+    shipped = _rows(out / "fig8_shipped_training.csv")
+    assert {r["method"] for r in shipped} == {"mha_mappo", "mappo"}
+    assert min(int(r["episodes"]) for r in shipped if r is shipped[-1]) > 10_000
+    _png_ok(out / "fig8_shipped_6_followers.png")
 
 
 @pytest.mark.parametrize("name, methods", [

@@ -234,6 +234,26 @@ def _curve_band(curves: list[tuple[np.ndarray, np.ndarray]], n: int = 120):
     return grid, ys.mean(axis=0), ys.min(axis=0), ys.max(axis=0), len(curves)
 
 
+def shipped_fig8(out: Path) -> list[str]:
+    """Fig. 8(d) at the shipped models' own scale: the training histories that the shipped
+    6-follower MHA-MAPPO and MAPPO models left (``usv_formation/models/*_6_followers.history.json``,
+    one seed each, three stages at 5, 10 and 5 obstacles), as ``fig8_shipped_training.csv`` and
+    ``fig8_shipped_6_followers.png``. Nothing is trained here; returns the files written."""
+    from .learn.policies import MODELS_DIR
+
+    rows: list[dict] = []
+    for method, label in (("mha_mappo", "MHA-MAPPO (shipped)"), ("mappo", "MAPPO (shipped)")):
+        hist = Path(MODELS_DIR) / f"{method}_6_followers.history.json"
+        if hist.exists():
+            rows += history_rows("fig8_shipped", method, label, 0, 6, json.loads(hist.read_text()))
+    if not rows:
+        return []
+    _write_csv(out / "fig8_shipped_training.csv", rows, TRAIN_COLUMNS)
+    plot_training(rows, out / "fig8_shipped_6_followers.png",
+                  "Fig. 8(d) at the shipped models' scale: 6 followers, one seed, stages at 5, 10, 5 obstacles")
+    return ["fig8_shipped_training.csv", "fig8_shipped_6_followers.png"]
+
+
 def plot_training(rows: list[dict], path: Path, title: str, x: str = "episodes", target: float | None = None) -> Path:
     """Three panels (success, navigation time, average reward) against training episodes (``x``
     = 'episodes') or environment steps ('steps'); per method (``label``) the mean over seeds and
@@ -598,6 +618,7 @@ class Benchmark:
                           f"Fig. 8: {n} followers, {FOLLOWER_TRAIN_OBSTACLES} dynamic obstacles, behind the shipped G-PPO leader")
             files.append(png.name)
         _write_csv(csv_path, rows, TRAIN_COLUMNS)
+        files += shipped_fig8(self.out)
         self.manifest["parts"].setdefault(part, {})["models"] = models
         self.manifest["parts"][part]["files"] = files
 
@@ -835,6 +856,17 @@ def render_markdown(out: str | Path, image_prefix: str = "", title: str = "Bench
         for n in FOLLOWER_COUNTS:
             if (out / f"fig8_{n}_followers.png").exists():
                 lines += [f"![Fig. 8, {n} followers]({image_prefix}fig8_{n}_followers.png)", ""]
+        lines += _md_table(["method", "followers", "seeds", "episodes", "steps", "final success", "navigation time (s)",
+                            "average reward", "wall time (s)"], _training_summary(rows)) + [""]
+    f8s = out / "fig8_shipped_training.csv"
+    if f8s.exists():
+        rows = read_csv(f8s)
+        lines += ["### Fig. 8(d) at the shipped models' scale", "",
+                  "The training histories of the shipped 6-follower models (one seed each; the same three stages, "
+                  "5, 10 and 5 dynamic obstacles, the last at learning rate 1e-4; see the sidecars' `lineage`). "
+                  "The jumps in the curves are the stage changes.", ""]
+        if (out / "fig8_shipped_6_followers.png").exists():
+            lines += [f"![Fig. 8(d), shipped]({image_prefix}fig8_shipped_6_followers.png)", ""]
         lines += _md_table(["method", "followers", "seeds", "episodes", "steps", "final success", "navigation time (s)",
                             "average reward", "wall time (s)"], _training_summary(rows)) + [""]
     for name in ("fig9_leader", "fig9_follower_models", "fig9_follower_methods"):
