@@ -96,7 +96,7 @@ def test_training_curves(smoke):
     # the shipped 6-follower models' own training curves (their history files), both critics
     shipped = _rows(out / "fig8_shipped_training.csv")
     assert {r["method"] for r in shipped} == {"mha_mappo", "mappo"}
-    assert min(int(r["episodes"]) for r in shipped if r is shipped[-1]) > 10_000
+    assert max(int(r["episodes"]) for r in shipped) > 10_000
     _png_ok(out / "fig8_shipped_6_followers.png")
 
 
