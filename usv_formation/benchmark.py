@@ -472,7 +472,7 @@ class Benchmark:
             # with --resume, the time of the earlier invocations that did the reused work counts too
             total = wall + (before.get("wall_s_total", before.get("wall_s", 0.0)) if self.resume else 0.0)
             self.manifest["parts"][part] = {**before, "budget": self.budget.name, "wall_s": wall,
-                                            "wall_s_total": round(total, 2),
+                                            "wall_s_total": round(total, 2), "command": self.manifest["command"],
                                             "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
             self._save_manifest()
             self._echo(f"[benchmark] {part} done in {time.time() - t0:.1f} s")
@@ -827,12 +827,14 @@ def render_markdown(out: str | Path, image_prefix: str = "", title: str = "Bench
                  f"code version `{man.get('code_version')}`, started {man.get('started_utc')}"
                  + (f", finished {man['finished_utc']}" if man.get("finished_utc") else " (not finished)")
                  + f", on {man.get('cpus')} CPUs. Every number below is read from the run's CSV files and manifest.")
-    lines += ["", "| part | budget | wall time (s) |", "|---|---|---:|"]
+    lines += ["", "| part | budget | wall time (s) | made by |", "|---|---|---:|---|"]
     parts = man.get("parts", {})
     for p in sorted(parts, key=lambda p: PARTS.index(p) if p in PARTS else len(PARTS)):
         info = parts[p]
         if "wall_s" in info:
-            lines.append(f"| {p} | {info.get('budget', b['name'])} | {info.get('wall_s_total', info['wall_s']):.0f} |")
+            made_by = f"`{info['command']}`" if info.get("command") else "an earlier invocation into this folder"
+            lines.append(f"| {p} | {info.get('budget', b['name'])} | {info.get('wall_s_total', info['wall_s']):.0f} "
+                         f"| {made_by} |")
     lines.append("")
     lines.append("Budget: " + ", ".join(f"{k} {v}" for k, v in b.items() if k not in ("name", "about")) + ".")
     lines.append("")
