@@ -203,6 +203,19 @@ def make_follower_policy(name: str, **kwargs) -> FollowerPolicy:
     return FOLLOWER_POLICIES.make(name, **kwargs)
 
 
+def place_from_leader(leader_eta, leader_nu, offset_d: float, offset_theta: float,
+                      fp: FormationParams) -> tuple[float, np.ndarray, np.ndarray]:
+    """What a follower knows of its place from the leader's odometry: the path direction chi
+    (eqs. 2-3), its expected position (eqs. 4-5) for the offset (d_i, theta_i), and the
+    leader's velocity in the map frame. Shared by the F-ORCA and F-APF node policies."""
+    leader_eta = np.asarray(leader_eta, dtype=float)
+    leader_nu = np.asarray(leader_nu, dtype=float)
+    chi = float(fm.path_direction(leader_eta, leader_nu, fp.min_course_speed))
+    expected = fm.expected_positions(leader_eta[:2], np.asarray(chi), np.array([offset_d]),
+                                     np.array([offset_theta]))[0]
+    return chi, expected, body_to_world(leader_eta[2], leader_nu[:2])
+
+
 def forca_from_senses(eta, nu, ranges, beam_angles, range_max: float, leader_eta, leader_nu, offset_d: float,
                       offset_theta: float, fp: FormationParams, steering: SteeringParams, control_period: float,
                       scan_point_radius: float = 0.5, stop_speed: float = 0.15,
@@ -215,15 +228,11 @@ def forca_from_senses(eta, nu, ranges, beam_angles, range_max: float, leader_eta
     """
     eta = np.asarray(eta, dtype=float)
     nu = np.asarray(nu, dtype=float)
-    leader_eta = np.asarray(leader_eta, dtype=float)
-    leader_nu = np.asarray(leader_nu, dtype=float)
-    chi = float(fm.path_direction(leader_eta, leader_nu, fp.min_course_speed))
-    expected = fm.expected_positions(leader_eta[:2], np.asarray(chi), np.array([offset_d]),
-                                     np.array([offset_theta]))[0]
+    chi, expected, leader_velocity = place_from_leader(leader_eta, leader_nu, offset_d, offset_theta, fp)
     pos = eta[:2]
     vel = body_to_world(eta[2], nu[:2])
     max_speed = steering.max_speed
-    pref = body_to_world(leader_eta[2], leader_nu[:2]) + fp.pref_gain * (expected - pos)
+    pref = leader_velocity + fp.pref_gain * (expected - pos)
     sp = math.hypot(pref[0], pref[1])
     pref = pref * min(1.0, max_speed / max(sp, 1e-12))
     r = np.asarray(ranges, dtype=float)
@@ -299,15 +308,10 @@ def fapf_from_senses(eta, nu, ranges, beam_angles, range_max: float, leader_eta,
     :class:`~usv_formation.core.fapf.FAPFFollowers`, obstacles in range or not. Returns ``rudder``,
     ``speed``, ``velocity`` (the eq. 25 velocity after the speed limit), ``expected``, ``chi``.
     """
-    eta = np.asarray(eta, dtype=float)
-    leader_eta = np.asarray(leader_eta, dtype=float)
-    leader_nu = np.asarray(leader_nu, dtype=float)
-    chi = float(fm.path_direction(leader_eta, leader_nu, fp.min_course_speed))
-    expected = fm.expected_positions(leader_eta[:2], np.asarray(chi), np.array([offset_d]),
-                                     np.array([offset_theta]))[0]
-    lead_v = body_to_world(leader_eta[2], leader_nu[:2])
-    rudder, speed, v = fapf_command(eta, np.asarray(nu, dtype=float), np.asarray(ranges, dtype=float), expected,
-                                    lead_v, chi, params, steering, range_max, np.asarray(beam_angles, dtype=float))
+    chi, expected, lead_v = place_from_leader(leader_eta, leader_nu, offset_d, offset_theta, fp)
+    rudder, speed, v = fapf_command(np.asarray(eta, dtype=float), np.asarray(nu, dtype=float),
+                                    np.asarray(ranges, dtype=float), expected, lead_v, chi, params, steering,
+                                    range_max, np.asarray(beam_angles, dtype=float))
     return {"rudder": float(rudder), "speed": float(speed), "velocity": v, "expected": expected, "chi": chi}
 
 
