@@ -319,18 +319,18 @@ def _cmd_report(args) -> int:
 def _cmd_panama(args) -> int:
     """``panama``: the README's main job, the Fig. 13 run as ROS processes, recorded, then reported from its bag."""
     from .report import print_report, report_from_bag
-    from .ros.launch import run_ros_scenario
+    from .ros.launch import record_ros_scenario
 
     out = Path(args.out)
-    s = run_ros_scenario(args.scenario, out, seed=args.seed, disturbance=args.disturbance or "",
-                         timeout_s=args.timeout, leader_policy=args.leader_policy, follower_policy=args.follower_policy)
-    print(f"[panama] {s['outcome']} after {s['time_s']:.1f} s of simulated time, {s['wall_time_s']:.1f} s of wall time; "
-          f"bag {s['bag']}")
-    r = report_from_bag(s["bag"], out / "report")
+    s = record_ros_scenario(args.scenario, out, seed=args.seed, disturbance=args.disturbance or "",
+                            timeout_s=args.timeout, leader_policy=args.leader_policy,
+                            follower_policy=args.follower_policy)
+    print(f"[panama] recorded {s['bag']} in {s['wall_time_s']:.1f} s of wall time; the report, from the bag:")
+    r = report_from_bag(s["bag"], out / "report", extra={k: s[k] for k in ("seed", "disturbance", "controllers")})
     print_report(r)
     print(f"  wrote {out / 'report' / 'table4.md'} (and .csv), {r['snapshots']}, {r['plot']}")
     print(f"  replay: replay_node --ros-args -p bag:={s['bag']}   (or `ros2 bag play {s['bag']}` where rosbag2 is installed)")
-    return 0 if s["success"] or not args.require_success else 1
+    return 0 if r["success"] or not args.require_success else 1
 
 
 def _ros_run_arguments(p: argparse.ArgumentParser, *, scenario: str, out: str, timeout: float) -> None:

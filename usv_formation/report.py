@@ -124,12 +124,13 @@ def report_from_trajectory(traj, out_dir: str | Path, *, source: str = "", extra
     return report
 
 
-def report_from_bag(bag: str | Path, out_dir: str | Path, scenario: str | None = None) -> dict:
-    """The report of a recorded run; ``scenario`` overrides the one the bag's status names."""
+def report_from_bag(bag: str | Path, out_dir: str | Path, scenario: str | None = None, extra: dict | None = None) -> dict:
+    """The report of a recorded run; ``scenario`` overrides the one the bag's status names;
+    ``extra`` (facts the bag does not hold, e.g. the run's disturbance) goes into report.json."""
     from .ros.bag_reader import trajectory_from_bag
 
     traj = trajectory_from_bag(bag, scenario)
-    return report_from_trajectory(traj, out_dir, source=str(bag))
+    return report_from_trajectory(traj, out_dir, source=str(bag), extra=extra)
 
 
 def print_report(report: dict, echo=print) -> None:

@@ -52,6 +52,24 @@ def run_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, distu
     from .bag_reader import trajectory_from_bag
     from ..plots import plot_run
 
+    run = record_ros_scenario(scenario, out_dir, seed=seed, disturbance=disturbance, timeout_s=timeout_s, echo=echo,
+                              leader_policy=leader_policy, follower_policy=follower_policy)
+    sc = load_scenario(scenario)
+    out = Path(out_dir)
+    traj = trajectory_from_bag(run["bag"], sc)
+    summary = summarize(traj)
+    summary.update(run)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    summary["plot"] = str(plot_run(traj, out / f"{sc.name}.png", title=f"{sc.name} over ROS 2 ({traj.outcome}, {summary['time_s']:.1f} s)"))
+    return summary
+
+
+def record_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, disturbance: str = "",
+                        timeout_s: float = 600.0, echo=print, leader_policy: str = "gppo",
+                        follower_policy: str = "mha_mappo") -> dict:
+    """Run ``scenario`` as ROS processes, recording ``out_dir/bag``; reads nothing back.
+    Returns the run's facts: ``seed``, ``disturbance``, ``bag``, ``wall_time_s``,
+    ``controllers``, ``processes`` (what :func:`run_ros_scenario` adds to its summary)."""
     sc = load_scenario(scenario)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -104,13 +122,8 @@ def run_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, distu
     finally:
         for _, p in reversed(procs):
             _stop(p)
-    wall = time.monotonic() - t0
-    traj = trajectory_from_bag(bag, sc)
-    summary = summarize(traj)
-    summary.update({"seed": seed, "disturbance": disturbance or sc.disturbance, "bag": str(bag),
-                    "wall_time_s": wall, "controllers": {"leader": f"leader_node policy:={leader_policy}",
-                                                         "followers": f"follower_node policy:={follower_policy}"},
-                    "processes": [n for n, _ in procs]})
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    summary["plot"] = str(plot_run(traj, out / f"{sc.name}.png", title=f"{sc.name} over ROS 2 ({traj.outcome}, {summary['time_s']:.1f} s)"))
-    return summary
+    return {"seed": seed, "disturbance": disturbance or sc.disturbance, "bag": str(bag),
+            "wall_time_s": time.monotonic() - t0,
+            "controllers": {"leader": f"leader_node policy:={leader_policy}",
+                            "followers": f"follower_node policy:={follower_policy}"},
+            "processes": [n for n, _ in procs]}
