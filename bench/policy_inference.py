@@ -37,7 +37,7 @@ import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from usv_formation.core.controllers import FORCAFollowers, SteeringParams  # noqa: E402
+from usv_formation.core.guidance import FORCAFollowers, SteeringParams  # noqa: E402
 from usv_formation.core.tasks import FormationTask  # noqa: E402
 from usv_formation.core.vessel import VesselParams  # noqa: E402
 from usv_formation.core.world import FormationParams  # noqa: E402

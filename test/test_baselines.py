@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from usv_formation.core.apf import APFLeader, APFParams, apf_command, apf_force
-from usv_formation.core.controllers import SteeringParams, heading_rudder
+from usv_formation.core.guidance import SteeringParams, heading_rudder
 from usv_formation.core.dwa import DWALeader, DWAParams, dwa_command, dwa_plan, dynamic_window
 from usv_formation.core.fapf import FAPFFollowers, FAPFParams, fapf_command, fapf_repulsion, fapf_velocity
 from usv_formation.core.lidar import beam_angles

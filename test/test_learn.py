@@ -156,7 +156,7 @@ def test_resume_without_state_is_a_clear_error(tmp_path):
 
 def _imitation_error(tr, steps=32) -> float:
     """Mean squared distance of the actor's mean to F-ORCA's command along an F-ORCA rollout."""
-    from usv_formation.core.controllers import FORCAFollowers
+    from usv_formation.core.guidance import FORCAFollowers
 
     task, E, N = tr.task, tr.cfg.n_envs, tr.N
     forca = FORCAFollowers(task.world)
@@ -213,7 +213,7 @@ class _Recorder:
 
 
 def test_trained_leader_drives_the_formation_task_and_holds_at_its_goal():
-    from usv_formation.core.controllers import FORCAFollowers
+    from usv_formation.core.guidance import FORCAFollowers
     from usv_formation.learn.mappo import make_formation_task
 
     assert shipped_model("gppo_leader.pt").exists()

@@ -25,7 +25,7 @@ from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
 
 from conftest import wait_for  # noqa: E402
 from usv_formation.core.apf import APFLeader  # noqa: E402
-from usv_formation.core.controllers import LOSLeader, SteeringParams  # noqa: E402
+from usv_formation.core.guidance import LOSLeader, SteeringParams  # noqa: E402
 from usv_formation.core.dwa import DWALeader, DWAParams, dwa_command  # noqa: E402
 from usv_formation.core.fapf import FAPFFollowers, FAPFParams  # noqa: E402
 from usv_formation.core.params import ParameterError  # noqa: E402

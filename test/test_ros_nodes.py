@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
 from conftest import wait_for  # noqa: E402
-from usv_formation.core.controllers import FORCAFollowers, LOSLeader, SteeringParams  # noqa: E402
+from usv_formation.core.guidance import FORCAFollowers, LOSLeader, SteeringParams  # noqa: E402
 from usv_formation.core.params import ParameterError  # noqa: E402
 from usv_formation.core.rollout import summarize  # noqa: E402
 from usv_formation.core.scenario import load_scenario, parse_scenario  # noqa: E402

@@ -24,7 +24,7 @@ torch = pytest.importorskip("torch")
 from rclpy.serialization import deserialize_message  # noqa: E402
 
 from conftest import wait_for  # noqa: E402
-from usv_formation.core.controllers import SteeringParams  # noqa: E402
+from usv_formation.core.guidance import SteeringParams  # noqa: E402
 from usv_formation.core.rewards import load_reward_params  # noqa: E402
 from usv_formation.core.scenario import load_scenario  # noqa: E402
 from usv_formation.core.tasks import FormationTask, LeaderTask  # noqa: E402
@@ -96,7 +96,7 @@ def test_leader_observation_from_msgs_equals_engine():
 
 
 def test_follower_observation_from_msgs_equals_engine():
-    from usv_formation.core.controllers import FORCAFollowers
+    from usv_formation.core.guidance import FORCAFollowers
 
     task = FormationTask("random_arena", 2, seed=3, overrides={"n_dynamic_obstacles": 10})
     w = task.world

@@ -7,7 +7,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import parallel_api_test
 
-from usv_formation.core.controllers import FORCAFollowers, LOSLeader
+from usv_formation.core.guidance import FORCAFollowers, LOSLeader
 from usv_formation.core.gym_env import LeaderEnv
 from usv_formation.core.pettingzoo_env import FormationParallelEnv
 from usv_formation.core.rollout import run_episode, summarize

@@ -15,7 +15,7 @@ The law (Khatib's potential field, with a conic attractive well):
   ``rho_k`` is floored at ``min_range`` (0.5 m): a range of 0 means the lidar is inside a
   hull (a collision, the episode is over), where the gradient is infinite;
 - ``F = F_att + sum_k F_rep,k``; the heading sought is the direction of ``F``, turned into a
-  rudder angle by :func:`usv_formation.core.controllers.heading_rudder`;
+  rudder angle by :func:`usv_formation.core.guidance.heading_rudder`;
 - speed ``cruise_speed * min(1, |F| / attraction_gain) * max(turn_speed_fraction, cos(e))``
   (``e`` the heading error), times ``min(1, goal distance / slow_down_distance)``, and 0 (with
   rudder 0) inside ``goal_radius``: the vessel slows down where the repulsion cancels the
@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .controllers import SteeringParams, heading_rudder
+from .guidance import SteeringParams, heading_rudder
 from .lidar import beam_angles
 from .params import get_float, get_section, load_ros_params, params_dir
 from .world import World

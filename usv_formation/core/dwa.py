@@ -55,7 +55,7 @@ import numpy as np
 from numba import njit
 
 from .apf import load_baseline_section
-from .controllers import SteeringParams, wrap_angle
+from .guidance import SteeringParams, wrap_angle
 from .lidar import beam_angles
 from .params import ParameterError, check_range, get_float, get_int
 from .world import World

@@ -26,7 +26,7 @@ with the repulsion ``R_i = sum_l alpha (x_i - x_ob^l)`` of eq. 24, as implemente
   collision, where the push is infinite).
 - **Velocity to command.** The velocity ``u_i`` (map frame, m/s) above the maximum speed
   (5 m/s, the action limit) is scaled down to it, keeping its direction (said, not silent: it
-  is the speed the hull can make). Then :func:`usv_formation.core.controllers.forca_command`
+  is the speed the hull can make). Then :func:`usv_formation.core.guidance.forca_command`
   steers along it, exactly as F-ORCA steers along ``v_new``: heading the velocity's direction
   (or the formation's direction ``chi`` when it is below ``stop_speed``), speed its magnitude
   times the cosine of the heading error but at least ``turn_speed_fraction`` of it (a hull
@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from .apf import load_baseline_section
-from .controllers import SteeringParams, forca_command
+from .guidance import SteeringParams, forca_command
 from .lidar import beam_angles
 from .params import check_range, get_float
 from .vessel import body_to_world

@@ -11,7 +11,7 @@ from typing import Callable
 
 import numpy as np
 
-from .controllers import FORCAFollowers, LOSLeader
+from .guidance import FORCAFollowers, LOSLeader
 from .scenario import Scenario, load_scenario
 from .tasks import FormationTask
 

@@ -20,17 +20,11 @@ Episodes, as documented in ``docs/environments.md``:
 With ``auto_reset`` the environments that finished are reset in the same call; their last
 observation is in ``info["final_observation"]`` and ``info["done_mask"]`` marks them.
 
-Observation layouts (all normalised, float32):
-
-Leader (31): lidar ranges / 60 (24), goal distance / goal_scale, sin and cos of the goal's
-bearing in the body frame, u / 5, v / 5, r (rad/s), rudder / 25 deg. The paper uses the
-absolute coordinates [x, y, x_d, y_d]; relative body-frame goal features generalise
-across arenas, which is why they replace them here.
-
-Follower (36): lidar / 60 (24); expected position in the body frame / spacing (2);
-own error e_fi / spacing; u / 5, v / 5, r, rudder / 25 deg (4); leader velocity in
-the body frame / 5 (2); ORCA's v_new in the body frame / 5 (2); 1 if the nearest lidar
-return is inside the emergency distance S_2, else 0.
+Observations are built from the vessels' senses only (:mod:`usv_formation.core.senses`,
+what the nodes receive over ROS) by :mod:`usv_formation.core.observations`, the functions the
+policy nodes call too: leader 31 features, follower 36 (layouts there). The follower's ORCA
+feature comes from its own lidar returns, not from the true obstacle states; those (the
+world's ``orca_velocity``, clearances) go only into the rewards.
 """
 
 from __future__ import annotations
@@ -40,15 +34,13 @@ from typing import Callable
 
 import numpy as np
 
-from .controllers import LOSLeader, wrap_angle
-from .lidar import MAX_RANGE
+from .guidance import LOSLeader, wrap_angle
+from .observations import FOLLOWER_OBS, LEADER_OBS, FollowerFeatureConfig, follower_features, leader_features
 from .params import check_finite_array
 from .rewards import FollowerRewardParams, LeaderRewardParams, follower_reward, leader_reward, load_reward_params
 from .scenario import Scenario, load_scenario
+from .senses import follower_senses, leader_senses
 from .world import World
-
-LEADER_OBS = 31
-FOLLOWER_OBS = 36
 
 
 def check_actions(name: str, actions: np.ndarray, shape: tuple, rudder_limit: float, speed_limit: float) -> np.ndarray:
@@ -69,27 +61,11 @@ def check_actions(name: str, actions: np.ndarray, shape: tuple, rudder_limit: fl
     return a
 
 
-def _body(vec: np.ndarray, psi: np.ndarray) -> np.ndarray:
-    c, s = np.cos(psi), np.sin(psi)
-    return np.stack([c * vec[..., 0] + s * vec[..., 1], -s * vec[..., 0] + c * vec[..., 1]], axis=-1)
-
-
-def _own_state(w: World, sl) -> np.ndarray:
-    nu = w.vessels.nu[:, sl]
-    return np.stack([nu[..., 0] / 5.0, nu[..., 1] / 5.0, nu[..., 2], w.vessels.rudder[:, sl] / w.vp.rudder_max], axis=-1)
-
-
 def leader_observation(w: World, goal_scale: float = 250.0, goal_xy: np.ndarray | None = None) -> np.ndarray:
-    """The leader's 31 features (layout in the module docstring) for every environment of ``w``;
-    the same in the leader task and when a trained leader drives the formation task.
-    ``goal_xy`` (E, 2) replaces the world's goal, e.g. by a route's pure-pursuit point."""
-    eta = w.vessels.eta[:, 0]
-    d = (w.goal if goal_xy is None else goal_xy) - eta[:, :2]
-    bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - eta[:, 2])
-    dist = w.obs["leader_goal_distance"] if goal_xy is None else np.hypot(d[:, 0], d[:, 1])
-    feats = [w.obs["leader_scan"] / MAX_RANGE, (dist / goal_scale)[:, None],
-             np.sin(bearing)[:, None], np.cos(bearing)[:, None], _own_state(w, 0)]
-    return np.concatenate(feats, axis=-1).astype(np.float32)
+    """The leader's 31 features from its senses for every environment of ``w``; the same in the
+    leader task and when a trained leader drives the formation task. ``goal_xy`` (E, 2) replaces
+    the world's goal, e.g. by a route's pure-pursuit point."""
+    return leader_features(leader_senses(w, goal_xy), goal_scale, w.vp.rudder_max)
 
 
 class _Task:
@@ -109,9 +85,6 @@ class _Task:
     @property
     def speed_limit(self) -> float:
         return self.world.max_speed
-
-    def _own_state(self, sl) -> np.ndarray:
-        return _own_state(self.world, sl)
 
 
 class LeaderTask(_Task):
@@ -181,6 +154,7 @@ class FormationTask(_Task):
         self.returns = np.zeros((n_envs, self.n_followers))
         self.lengths = np.zeros(n_envs, dtype=np.int64)
         self.leader_reached = np.zeros(n_envs, dtype=bool)
+        self.feature_config = FollowerFeatureConfig.from_world(self.world, self.rp.emergency_distance)
         self._update_reached()
 
     def _update_reached(self):
@@ -188,18 +162,9 @@ class FormationTask(_Task):
         self.leader_reached |= w.obs["leader_goal_distance"] < w.scenario.goal_radius
 
     def observe(self) -> np.ndarray:
-        w = self.world
-        o = w.obs
-        eta = w.vessels.eta[:, 1:]
-        psi = eta[..., 2]
-        sp = w.scenario.spacing
-        rel = _body(o["expected"] - eta[..., :2], psi) / sp
-        lead_v = _body(np.broadcast_to(o["velocity"][:, :1], eta[..., :2].shape), psi) / 5.0
-        v_new = _body(o["orca_velocity"], psi) / 5.0
-        emergency = (o["follower_scan"].min(axis=-1) < self.rp.emergency_distance).astype(float)
-        feats = [o["follower_scan"] / MAX_RANGE, rel, (o["follower_error"] / sp)[..., None],
-                 self._own_state(slice(1, None)), lead_v, v_new, emergency[..., None]]
-        return np.concatenate(feats, axis=-1).astype(np.float32)
+        """(E, F, 36) follower features from the followers' senses (:mod:`usv_formation.core.observations`)."""
+        obs, self.last_scan_orca = follower_features(follower_senses(self.world), self.feature_config)
+        return obs
 
     def state(self) -> np.ndarray:
         """Global state for a centralised critic: every follower's observation, concatenated."""

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.controllers import LOSLeader
+from ..core.guidance import LOSLeader
 from ..core.gym_env import unit_to_command
 from ..core.tasks import LEADER_OBS, LeaderTask
 from .policies import GPPOLeaderPolicy  # noqa: F401  (re-exported: it used to live here)
@@ -94,10 +94,12 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     task = make_formation_task(cfg, episodes, seed, auto_reset=False)
     obs = task.reset(seeds=seed + np.arange(episodes))
     if policy == "forca":
-        from ..core.controllers import FORCAFollowers
+        from ..core.senses import follower_senses
+        from ..policies.base import FollowerContext
+        from ..policies.forca import FORCAPolicy
 
-        forca = FORCAFollowers(task.world)
-        act = lambda task, obs: forca()  # noqa: E731
+        forca = FORCAPolicy(FollowerContext.from_world(task.world))
+        act = lambda task, obs: forca.act(follower_senses(task.world))  # noqa: E731
     elif policy == "fapf":  # baseline_params: an FAPFParams (default: params/baselines.yaml)
         from ..core.fapf import FAPFFollowers
 

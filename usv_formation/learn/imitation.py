@@ -1,5 +1,8 @@
 """Warm start of the followers' actor by imitation of F-ORCA (DAgger), before MAPPO.
 
+The teacher is :class:`usv_formation.policies.forca.FORCAPolicy`, the F-ORCA of the senses
+(own lidar), so the labels use nothing the follower cannot sense.
+
 Why: on this 2-core machine reinforcement learning from a random policy spends most of its
 budget in episodes that end in a collision within seconds (measured: all of the first 60
 episodes with 6 random followers). F-ORCA (eqs. 19-20) already keeps a formation on open
@@ -20,8 +23,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..core.controllers import FORCAFollowers
+from ..core.senses import follower_senses
 from ..core.gym_env import unit_to_command
+from ..policies.base import FollowerContext
+from ..policies.forca import FORCAPolicy
 
 
 def command_to_unit(cmd: np.ndarray, rudder_limit: float, speed_limit: float) -> np.ndarray:
@@ -37,7 +42,7 @@ def dagger_forca(trainer, iterations: int = 4, steps_per_iteration: int = 256, e
 
     task, actor, N, E = trainer.task, trainer.model.actor, trainer.N, trainer.cfg.n_envs
     L = trainer.cfg.seq_len
-    forca = FORCAFollowers(task.world)
+    forca = FORCAPolicy(FollowerContext.from_world(task.world))  # the F-ORCA of evaluate and follower_node
     opt = torch.optim.Adam(actor.parameters(), lr=lr)
     rng = np.random.default_rng(trainer.cfg.seed + 7)
     data_obs, data_lab, data_start = [], [], []
@@ -50,7 +55,7 @@ def dagger_forca(trainer, iterations: int = 4, steps_per_iteration: int = 256, e
         beta = 0.5**k
         ob, lab, st = [], [], []
         for _ in range(steps_per_iteration):
-            label_cmd = forca()
+            label_cmd = forca.act(follower_senses(task.world))
             label = command_to_unit(label_cmd, task.rudder_limit, task.speed_limit).astype(np.float32)
             with torch.no_grad():
                 a, h = actor.act_deterministic(torch.as_tensor(obs).view(E * N, -1), h, start.repeat_interleave(N))

@@ -41,7 +41,7 @@ F-ORCA from the vessel's own senses (``policy:=forca``, :func:`forca_from_senses
    return dead ahead on the way to the expected position is symmetric, and plain ORCA then just
    slows down in front of it, for good (RVO2's examples perturb ``v_pref`` for the same reason);
    the engine's true discs rarely are symmetric. It never acts in open water;
-5. :func:`usv_formation.core.controllers.forca_command` turns ``v_new`` into rudder and speed.
+5. :func:`usv_formation.core.guidance.forca_command` turns ``v_new`` into rudder and speed.
 
 With nothing in lidar range the result equals the engine's F-ORCA for the same state.
 In-process comparison (engine world and lidar, LOS leader, these followers instead of the
@@ -98,7 +98,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState, LaserScan
 
 from ..core import formation as fm
-from ..core.controllers import SteeringParams, forca_command
+from ..core.guidance import SteeringParams, forca_command
 from ..core.fapf import FAPFParams, fapf_command
 from ..core.orca import orca_velocity
 from ..core.params import ParameterError

@@ -30,7 +30,7 @@ stream) or when a goal at a new position arrives.
 Parameters:
 
 - ``policy`` (string, ``gppo``: the shipped G-PPO leader): the decision maker, from :data:`LEADER_POLICIES`:
-  ``los``: line-of-sight waypoint guidance (:func:`usv_formation.core.controllers.los_command`);
+  ``los``: line-of-sight waypoint guidance (:func:`usv_formation.core.guidance.los_command`);
   ``apf``, ``dwa``: the classical collision-avoidance baselines, artificial potential field and
   dynamic window approach (:func:`usv_formation.core.apf.apf_command`,
   :func:`usv_formation.core.dwa.dwa_command`, the engine's laws on the node's own odometry, scan
@@ -94,7 +94,7 @@ from sensor_msgs.msg import JointState, LaserScan
 from std_msgs.msg import String
 
 from ..core.apf import APFParams, apf_command
-from ..core.controllers import SteeringParams, los_command, los_waypoint_index
+from ..core.guidance import SteeringParams, los_command, los_waypoint_index
 from ..core.dwa import DWAParams, dwa_command
 from ..core.route import RouteTracker, scenario_route
 from ..core.params import ParameterError

@@ -38,7 +38,7 @@ import math
 
 import numpy as np
 
-from ..core.controllers import wrap_angle
+from ..core.guidance import wrap_angle
 from ..core.lidar import MAX_RANGE
 from ..core.tasks import FOLLOWER_OBS, LEADER_OBS
 from . import convert

@@ -145,7 +145,7 @@ from sensor_msgs.msg import JointState, LaserScan
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ..core.controllers import SteeringParams, wrap_angle
+from ..core.guidance import SteeringParams, wrap_angle
 from ..core.gym_env import unit_to_command
 from ..core.params import ParameterError
 from ..core.scenario import Scenario, load_scenario

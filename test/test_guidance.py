@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from usv_formation.core.controllers import SteeringParams, forca_command
+from usv_formation.core.guidance import SteeringParams, forca_command
 from usv_formation.core.scenario import load_scenario
 from usv_formation.core.world import World
 

@@ -1,8 +1,10 @@
-"""Classical controllers: a line-of-sight (LOS) guidance leader and F-ORCA followers.
+"""Steering and guidance laws: line of sight (LOS) for the leader, velocity tracking (F-ORCA's law).
 
-They drive the engine until learned policies exist, and stay as the paper's comparison
-baselines. Commands are in the action space: rudder angle (rad, within +-20 deg) and
-commanded speed (m/s, within [0, 5]).
+Commands are in the action space: rudder angle (rad, within +-20 deg) and commanded speed
+(m/s, within [0, 5]). These are laws, not decision makers: the policies of
+:mod:`usv_formation.policies` (``los``, ``forca``, ``fapf``, ``apf``, ``dwa``) call them on a
+vessel's senses. LOS also drives the formation task's virtual leader by default
+(:class:`LOSLeader`), so that the engine's environments are complete without the policy layer.
 
 The control laws are pure functions of one vessel's state (they broadcast over leading
 axes, so the same code serves one ROS node and a batch of environments) and need no
@@ -18,8 +20,9 @@ axes, so the same code serves one ROS node and a batch of environments) and need
   the formation's direction ``chi`` when ``v_new`` is (nearly) zero.
 - :func:`heading_rudder`: the shared PD rudder law.
 
-:class:`LOSLeader` and :class:`FORCAFollowers` are thin batched wrappers over them that
-read the state from a :class:`World` (the followers' ``v_new`` is computed by the world).
+:class:`LOSGuidance` is the LOS leader on :class:`~usv_formation.core.senses.LeaderSenses`
+(the ``los`` policy of the nodes and of ``usv-formation evaluate``); :class:`LOSLeader` runs it
+on a :class:`World`'s leader senses.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .senses import LeaderSenses, leader_senses
 from .world import World
 
 
@@ -142,46 +146,63 @@ def forca_command(eta, nu, v_new, chi, steering: SteeringParams, stop_speed: flo
     return rudder, np.clip(cmd_speed, 0.0, steering.max_speed)
 
 
+class LOSGuidance:
+    """Line-of-sight waypoint guidance for ``E`` leaders from their senses (own odometry, goal).
+
+    Waypoints: the scenario's path when it ends at the sensed goal, else the goal alone (a
+    random arena, or a goal that was moved). The waypoint index is the memory, cleared by
+    :meth:`reset`."""
+
+    def __init__(self, steering: SteeringParams, scenario=None, n: int = 1, cruise_speed: float | None = None,
+                 goal_radius: float | None = None, acceptance_radius: float = 15.0, slow_down_distance: float = 30.0):
+        self.steering = steering
+        self.path = None
+        if scenario is not None and scenario.random is None:
+            self.path = np.asarray(scenario.leader_waypoints, dtype=float)
+        self.cruise_speed = float(cruise_speed if cruise_speed is not None
+                                  else (scenario.cruise_speed if scenario is not None else 4.0))
+        self.goal_radius = float(goal_radius if goal_radius is not None
+                                 else (scenario.goal_radius if scenario is not None else 10.0))
+        self.acceptance_radius = float(acceptance_radius)
+        self.slow_down_distance = float(slow_down_distance)
+        self.wp_index = np.zeros(int(n), dtype=np.int64)
+
+    def reset(self, env_mask=None) -> None:
+        self.wp_index[slice(None) if env_mask is None else np.asarray(env_mask, dtype=bool)] = 0
+
+    def waypoints(self, goal: np.ndarray) -> np.ndarray:
+        """(E, W, 2): the path where it ends at the goal, else the goal alone (W = 1 then for all)."""
+        goal = np.asarray(goal, dtype=float)
+        if self.path is not None and np.allclose(self.path[-1], goal, atol=1e-3):
+            return np.broadcast_to(self.path, (goal.shape[0],) + self.path.shape)
+        return goal[:, None, :]
+
+    def act(self, s: LeaderSenses) -> np.ndarray:
+        wps = self.waypoints(s.goal)
+        if self.wp_index.shape[0] != s.n:
+            raise ValueError(f"LOS guidance was built for {self.wp_index.shape[0]} vessels, got senses of {s.n}")
+        self.wp_index = i = los_waypoint_index(s.eta[:, :2], wps, np.minimum(self.wp_index, wps.shape[1] - 1),
+                                               self.acceptance_radius)
+        target = wps[np.arange(s.n), i]
+        rudder, speed = los_command(s.eta, s.nu, target, s.goal, self.cruise_speed, self.goal_radius, self.steering,
+                                    self.slow_down_distance)
+        return np.stack([rudder, speed], axis=-1)
+
+
 class LOSLeader:
-    """Line-of-sight waypoint guidance for the virtual leader (batched over a world's environments)."""
+    """:class:`LOSGuidance` as a formation task's ``leader_controller``: ``controller(world)``."""
 
     def __init__(self, world: World, acceptance_radius: float = 15.0, slow_down_distance: float = 30.0):
         self.world = world
-        self.acceptance_radius = acceptance_radius
-        self.slow_down_distance = slow_down_distance
-        self.wp_index = np.zeros(world.n_envs, dtype=np.int64)
+        self.guidance = LOSGuidance(SteeringParams.from_world(world), world.scenario, world.n_envs,
+                                    acceptance_radius=acceptance_radius, slow_down_distance=slow_down_distance)
 
-    def waypoints(self) -> np.ndarray:
-        """Waypoints per environment, (E, W, 2): the scenario's path, or just the goal of a random arena."""
-        w = self.world
-        if w.scenario.random is not None:
-            return w.goal[:, None, :]
-        return np.broadcast_to(w.scenario.leader_waypoints, (w.n_envs,) + w.scenario.leader_waypoints.shape)
+    @property
+    def wp_index(self) -> np.ndarray:
+        return self.guidance.wp_index
 
     def reset(self, env_mask=None) -> None:
-        mask = slice(None) if env_mask is None else np.asarray(env_mask, dtype=bool)
-        self.wp_index[mask] = 0
+        self.guidance.reset(env_mask)
 
     def __call__(self, world: World | None = None) -> np.ndarray:
-        w = world or self.world
-        eta, nu = w.vessels.eta[:, 0], w.vessels.nu[:, 0]
-        wps = self.waypoints()
-        self.wp_index = i = los_waypoint_index(eta[:, :2], wps, self.wp_index, self.acceptance_radius)
-        target = wps[np.arange(w.n_envs), i]
-        rudder, speed = los_command(eta, nu, target, w.goal, w.scenario.cruise_speed, w.scenario.goal_radius,
-                                    SteeringParams.from_world(w), self.slow_down_distance)
-        return np.stack([rudder, speed], axis=-1)
-
-
-class FORCAFollowers:
-    """F-ORCA: formation keeping with ORCA speed selection (the paper's follower baseline)."""
-
-    def __init__(self, world: World, stop_speed: float = 0.15):
-        self.world = world
-        self.stop_speed = stop_speed
-
-    def __call__(self, world: World | None = None) -> np.ndarray:
-        w = world or self.world
-        rudder, speed = forca_command(w.vessels.eta[:, 1:], w.vessels.nu[:, 1:], w.obs["orca_velocity"],
-                                      w.obs["chi"][:, None], SteeringParams.from_world(w), self.stop_speed)
-        return np.stack([rudder, speed], axis=-1)
+        return self.guidance.act(leader_senses(world or self.world))

@@ -1,0 +1,123 @@
+"""ORCA's v_new (eqs. 19-20) from a follower's own senses: the F-ORCA of the paper as a vessel can run it.
+
+For every follower, batched over ``(E, F)`` (a node calls it with ``E = F = 1``):
+
+1. the leader's path direction ``chi`` (:func:`~usv_formation.core.formation.path_direction`:
+   course over ground, or heading below ``min_course_speed``) and the expected position
+   ``p_exp = p_leader + d_i [cos(chi + theta_i), sin(chi + theta_i)]`` (eqs. 2-3), from the
+   leader's odometry;
+2. ``v_pref = v_leader + pref_gain (p_exp - p)``, capped at the maximum speed;
+3. ORCA with neighbours built from the own lidar: every beam with a return
+   (``range < range_max``) gives a static disc of radius ``point_radius`` at the hit point,
+   responsibility 1 (the vessel takes the whole avoidance). A lidar return has no velocity
+   and no identity, so other followers and moving obstacles count as static discs where the
+   beams hit them, and static polygons only where a beam sees them;
+4. optionally (``deadlock_bias_deg`` > 0) a deadlock tie-break: when the returns hold the
+   vessel to less than half of ``|v_pref|``, ORCA is solved again with ``v_pref`` turned by the
+   bias to starboard and to port, and the faster result that makes no less progress along
+   ``v_pref`` is kept if it is faster than the plain one (starboard on a tie). A return dead
+   ahead on the way to the place is symmetric and plain ORCA then just slows down in front
+   of it for good (RVO2's examples perturb ``v_pref`` for the same reason).
+
+The learned followers' observation uses it with the tie-break off; the F-ORCA policy with
+it on (20 deg). Nothing here knows the world: the inputs are :class:`~usv_formation.core.senses.FollowerSenses`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import formation as fm
+from .orca import orca_velocities
+from .senses import BEAM_ANGLES, FollowerSenses
+from .vessel import body_to_world
+
+__all__ = ["ScanORCAResult", "place_from_leader", "scan_orca"]
+
+
+@dataclass
+class ScanORCAResult:
+    v_new: np.ndarray  # (E, F, 2) map frame, m/s
+    v_pref: np.ndarray  # (E, F, 2)
+    expected: np.ndarray  # (E, F, 2)
+    chi: np.ndarray  # (E,)
+    leader_velocity: np.ndarray  # (E, 2) map frame
+    feasible: np.ndarray  # (E, F) bool
+    n_neighbors: np.ndarray  # (E, F) lidar returns used
+    biased: np.ndarray  # (E, F) bool: the tie-break chose v_new
+
+
+def place_from_leader(leader_eta, leader_nu, offsets_d, offsets_theta, min_course_speed: float):
+    """What a follower knows of its place from the leader's odometry: ``chi`` (E,), the expected
+    positions (E, F, 2) for offsets (F,) and the leader's map-frame velocity (E, 2)."""
+    leader_eta = np.asarray(leader_eta, dtype=float)
+    leader_nu = np.asarray(leader_nu, dtype=float)
+    chi = fm.path_direction(leader_eta, leader_nu, min_course_speed)
+    expected = fm.expected_positions(leader_eta[..., :2], chi, np.asarray(offsets_d, dtype=float),
+                                     np.asarray(offsets_theta, dtype=float))
+    return chi, expected, body_to_world(leader_eta[..., 2], leader_nu[..., :2])[..., :2]
+
+
+def scan_orca(senses: FollowerSenses, offsets_d, offsets_theta, fp, max_speed: float, time_step: float,
+              point_radius: float = 0.5, deadlock_bias_deg: float = 0.0, stop_speed: float = 0.15) -> ScanORCAResult:
+    """Steps 1-4 of the module docstring for every follower of ``senses``.
+
+    ``fp``: a :class:`~usv_formation.core.world.FormationParams` (vessel radius and ORCA margin,
+    horizons, neighbour distance, preferred-velocity gain, ``min_course_speed``);
+    ``time_step``: the control period (ORCA's step for overlapping discs)."""
+    s = senses
+    E, F = s.shape
+    chi, expected, lead_v = place_from_leader(s.leader_eta, s.leader_nu, offsets_d, offsets_theta,
+                                              fp.min_course_speed)
+    pos = s.eta[..., :2]
+    vel = body_to_world(s.eta[..., 2], s.nu[..., :2])[..., :2]
+    pref = lead_v[:, None, :] + fp.pref_gain * (expected - pos)
+    sp = np.hypot(pref[..., 0], pref[..., 1])
+    pref = pref * np.minimum(1.0, max_speed / np.maximum(sp, 1e-12))[..., None]
+    r = np.asarray(s.ranges, dtype=float)
+    B = r.shape[-1]
+    angles = BEAM_ANGLES if B == len(BEAM_ANGLES) else 2 * math.pi * np.arange(B) / B
+    ang = s.eta[..., 2, None] + angles
+    hit = np.isfinite(r) & (r < s.range_max - 1e-6) & (r >= 0.0)
+    rr = np.where(hit, r, 0.0)
+    nb_pos = pos[..., None, :] + rr[..., None] * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    N = E * F
+    r_self = fp.vessel_radius + fp.radius_margin
+    flat = dict(pos=pos.reshape(N, 2), vel=vel.reshape(N, 2), nb_pos=nb_pos.reshape(N, B, 2), hit=hit.reshape(N, B))
+
+    def solve(v_pref, idx=None):
+        sel = slice(None) if idx is None else idx
+        n = flat["pos"][sel].shape[0]
+        return orca_velocities(flat["pos"][sel], flat["vel"][sel], v_pref, np.full(n, r_self), np.full(n, max_speed),
+                               flat["nb_pos"][sel], np.zeros((n, B, 2)), np.full((n, B), point_radius),
+                               np.ones((n, B)), flat["hit"][sel], None, fp.time_horizon, fp.time_horizon_obst,
+                               time_step, neighbor_dist=fp.neighbor_dist, max_neighbors=B)
+
+    pref_f = pref.reshape(N, 2)
+    v_new, feasible = solve(pref_f)
+    biased = np.zeros(N, dtype=bool)
+    k = flat["hit"].sum(axis=-1)
+    if deadlock_bias_deg:
+        sp_pref = np.hypot(pref_f[:, 0], pref_f[:, 1])
+        blocked = (k > 0) & (sp_pref > stop_speed) & (np.hypot(v_new[:, 0], v_new[:, 1]) < 0.5 * sp_pref)
+        idx = np.flatnonzero(blocked)
+        if idx.size:
+            u = pref_f[idx] / sp_pref[idx, None]
+            progress = np.einsum("ij,ij->i", v_new[idx], u)
+            best = np.hypot(v_new[idx, 0], v_new[idx, 1])
+            out_v, out_f, out_b = v_new[idx].copy(), feasible[idx].copy(), np.zeros(idx.size, dtype=bool)
+            for sign in (-1.0, 1.0):  # starboard first: it wins a tie
+                a = sign * math.radians(abs(deadlock_bias_deg))
+                ca, sa = math.cos(a), math.sin(a)
+                p = pref_f[idx]
+                rot = np.stack([ca * p[:, 0] - sa * p[:, 1], sa * p[:, 0] + ca * p[:, 1]], axis=-1)
+                v2, f2 = solve(rot, idx)
+                sp2 = np.hypot(v2[:, 0], v2[:, 1])
+                better = (np.einsum("ij,ij->i", v2, u) >= progress - 1e-9) & (sp2 > best + 1e-9)
+                out_v[better], out_f[better], out_b[better], best[better] = v2[better], f2[better], True, sp2[better]
+            v_new[idx], feasible[idx], biased[idx] = out_v, out_f, out_b
+    return ScanORCAResult(v_new.reshape(E, F, 2), pref, expected, chi, lead_v, feasible.reshape(E, F),
+                          k.reshape(E, F), biased.reshape(E, F))
