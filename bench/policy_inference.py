@@ -41,7 +41,7 @@ from usv_formation.core.guidance import FORCAFollowers, SteeringParams  # noqa: 
 from usv_formation.core.tasks import FormationTask  # noqa: E402
 from usv_formation.core.vessel import VesselParams  # noqa: E402
 from usv_formation.core.world import FormationParams  # noqa: E402
-from usv_formation.learn.policies import shipped_follower_model  # noqa: E402
+from usv_formation.policies.checkpoints import shipped_follower_model  # noqa: E402
 from usv_formation.ros import convert as cv  # noqa: E402
 from usv_formation.ros.follower_node import FOLLOWER_POLICIES, FollowerObservation, follower_offset  # noqa: E402
 from usv_formation.ros.leader_node import LEADER_POLICIES, LeaderObservation  # noqa: E402

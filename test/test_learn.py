@@ -14,8 +14,8 @@ torch = pytest.importorskip("torch")
 from usv_formation.core.tasks import FOLLOWER_OBS  # noqa: E402
 from usv_formation.learn.imitation import command_to_unit  # noqa: E402
 from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer  # noqa: E402
-from usv_formation.learn.networks import AttentionCritic, ConcatCritic, make_critic  # noqa: E402
-from usv_formation.learn.policies import FollowerPolicy, GPPOLeaderController, shipped_model  # noqa: E402
+from usv_formation.policies.networks import AttentionCritic, ConcatCritic, make_critic  # noqa: E402
+from usv_formation.policies.checkpoints import FollowerActorNet, GPPOLeaderController, shipped_model  # noqa: E402
 from usv_formation.learn.ppo_losses import clipped_surrogate, clipped_value_loss, gae  # noqa: E402
 
 
@@ -187,7 +187,7 @@ def test_dagger_fits_forca():
 def test_follower_policy_resets_memory_per_environment(tmp_path):
     tr = MAPPOTrainer(small_cfg())
     tr.save(tmp_path / "m.pt")
-    pol = FollowerPolicy(tmp_path / "m.pt", n_envs=2)
+    pol = FollowerActorNet(tmp_path / "m.pt", n_envs=2)
     obs = np.random.default_rng(0).normal(size=(2, 3, FOLLOWER_OBS)).astype(np.float32)
     first = pol.act_unit(obs)
     second = pol.act_unit(obs)  # memory now non-zero

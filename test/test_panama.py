@@ -175,7 +175,7 @@ def _engine_panama(disturbance=None):
 
     from usv_formation.core.rollout import Trajectory
     from usv_formation.core.tasks import FormationTask
-    from usv_formation.learn.policies import (FollowerPolicy, GPPOLeaderController, shipped_follower_model,
+    from usv_formation.policies.checkpoints import (FollowerActorNet, GPPOLeaderController, shipped_follower_model,
                                               shipped_model)
 
     torch.set_num_threads(1)
@@ -183,7 +183,7 @@ def _engine_panama(disturbance=None):
     w = task.world
     task.leader = GPPOLeaderController(shipped_model("gppo_leader.pt"), w)
     obs = task.reset(seeds=np.array([0]))
-    act = FollowerPolicy(shipped_follower_model(3), 1, 3)
+    act = FollowerActorNet(shipped_follower_model(3), 1, 3)
     traj = Trajectory(w.scenario)
 
     def record():

@@ -30,7 +30,7 @@ from usv_formation.core.scenario import load_scenario  # noqa: E402
 from usv_formation.core.tasks import FormationTask, LeaderTask  # noqa: E402
 from usv_formation.core.vessel import VesselParams  # noqa: E402
 from usv_formation.core.world import FormationParams, World  # noqa: E402
-from usv_formation.learn.policies import GPPOLeaderController, shipped_follower_model, shipped_model  # noqa: E402
+from usv_formation.policies.checkpoints import GPPOLeaderController, shipped_follower_model, shipped_model  # noqa: E402
 from usv_formation.ros import convert as cv  # noqa: E402
 from usv_formation.ros.bag_reader import read_bag_raw  # noqa: E402
 from usv_formation.ros.follower_node import FOLLOWER_POLICIES, FollowerObservation, follower_offset  # noqa: E402
@@ -235,7 +235,7 @@ def _follower_policy(model, fid=1, scenario="triangle_static", name="mha_mappo")
 
 
 def test_learned_follower_policy_carries_and_resets_its_memory(follower_model):
-    from usv_formation.learn.policies import FollowerPolicy as LearnedActor
+    from usv_formation.policies.checkpoints import FollowerActorNet as LearnedActor
 
     pol = _follower_policy(follower_model)
     assert pol.spacing == 20.0 and pol.emergency_distance == EMERGENCY
@@ -259,7 +259,7 @@ def test_learned_follower_policy_carries_and_resets_its_memory(follower_model):
 
 def test_learned_follower_policy_refuses_missing_models(tmp_path, monkeypatch):
     from usv_formation.core.params import ParameterError
-    from usv_formation.learn import policies
+    from usv_formation.policies import checkpoints as policies
 
     with pytest.raises(ParameterError, match=r"parameter 'model'.*nope\.pt.*does not exist"):
         _follower_policy(tmp_path / "nope.pt")

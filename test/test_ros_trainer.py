@@ -25,8 +25,8 @@ from conftest import wait_for  # noqa: E402
 from usv_formation.core.gym_env import unit_to_command  # noqa: E402
 from usv_formation.core.rewards import load_reward_params  # noqa: E402
 from usv_formation.core.tasks import LEADER_OBS, LeaderTask  # noqa: E402
-from usv_formation.learn.networks import GRUActorCritic  # noqa: E402
-from usv_formation.learn.policies import GPPOLeaderPolicy  # noqa: E402
+from usv_formation.policies.networks import GRUActorCritic  # noqa: E402
+from usv_formation.policies.checkpoints import GPPOLeaderNet  # noqa: E402
 from usv_formation.ros import convert  # noqa: E402
 from usv_formation.ros.bag_reader import read_bag  # noqa: E402
 from usv_formation.ros.observations import leader_observation_from_msgs  # noqa: E402
@@ -182,7 +182,7 @@ def test_trainer_node_learns_gppo_from_two_lockstep_sims(processes, probe, tmp_p
     assert 0.0 < diff < 0.1, diff  # learned, from this initialisation (another one differs by O(1))
 
     # (c) the checkpoint loads as a leader policy and acts
-    pol = GPPOLeaderPolicy(out, 1)
+    pol = GPPOLeaderNet(out, 1)
     assert pol.meta["algorithm"] == "G-PPO" and pol.meta["steps"] == 4 * T
     assert pol.meta["ros"]["transitions"] == {"/w1": 2 * T, "/w2": 2 * T}
     a = pol.act_unit(np.zeros((1, LEADER_OBS), dtype=np.float32))
@@ -215,7 +215,7 @@ def test_trainer_node_mha_mappo_saves_and_closes_on_sigterm(processes, probe, tm
     update, it exits cleanly with the last checkpoint saved and the bag complete."""
     import signal
 
-    from usv_formation.learn.policies import FollowerPolicy
+    from usv_formation.policies.checkpoints import FollowerActorNet
 
     scenario = tmp_path / "small_arena.yaml"
     scenario.write_text(SMALL_ARENA)
@@ -238,7 +238,7 @@ def test_trainer_node_mha_mappo_saves_and_closes_on_sigterm(processes, probe, tm
     summary = json.loads(out.with_suffix(".ros_summary.json").read_text())
     assert summary["exit_reason"] == "signal" and summary["steps"] >= T
     assert summary["saved_steps"] == summary["steps"] and summary["per_namespace"]["/m1"]["transitions"] >= T
-    pol = FollowerPolicy(out, 1)
+    pol = FollowerActorNet(out, 1)
     assert pol.meta["algorithm"] == "MHA-MAPPO" and pol.n_followers == 2 and pol.meta["steps"] == summary["steps"]
     a = pol.act_unit(np.zeros((1, 2, 36), dtype=np.float32))
     assert a.shape == (1, 2, 2) and np.all(np.isfinite(a))

@@ -18,7 +18,7 @@ torch = pytest.importorskip("torch")
 from usv_formation.core.gym_env import LeaderEnv  # noqa: E402
 from usv_formation.core.rewards import load_reward_params  # noqa: E402
 from usv_formation.core.tasks import LeaderTask  # noqa: E402
-from usv_formation.learn.policies import SB3LeaderPolicy, shipped_model  # noqa: E402
+from usv_formation.policies.checkpoints import SB3LeaderNet, shipped_model  # noqa: E402
 from usv_formation.learn.sb3_leader import (DEFAULT_REWARD_OVERRIDES, make_leader_vec_env,  # noqa: E402
                                             train_sb3_leader)
 
@@ -95,7 +95,7 @@ def test_tiny_training_end_to_end(algorithm, tmp_path):
     saved = json.loads(out.with_suffix(".history.json").read_text())
     assert len(saved) == len(hist) and saved[-1]["steps"] == hist[-1]["steps"]
     assert any((tmp_path / "tb").rglob("events.out.tfevents*"))
-    pol = SB3LeaderPolicy(out, n_envs=5)
+    pol = SB3LeaderNet(out, n_envs=5)
     obs = LeaderTask("random_arena", 5, seed=3, overrides={"n_dynamic_obstacles": 3}).reset()
     a1, a2 = pol.act_unit(obs), pol.act_unit(obs)
     np.testing.assert_array_equal(a1, a2)  # deterministic
@@ -140,7 +140,7 @@ def test_shipped_model_loads_and_evaluates(algorithm):
 
 @pytest.mark.parametrize("name", ["sac", "ddpg"])
 def test_node_policy_gives_the_engine_side_command(name):
-    """leader_node's policy, fed from messages, against SB3LeaderPolicy on the leader task's own
+    """leader_node's policy, fed from messages, against SB3LeaderNet on the leader task's own
     observation, over the first 50 steps of an arena (far from the goal, where the node's
     slow-down does not apply), with the node's speed range set to the task's full one."""
     pytest.importorskip("rclpy")
@@ -151,7 +151,7 @@ def test_node_policy_gives_the_engine_side_command(name):
     vp = VesselParams.from_file()
     task = LeaderTask("random_arena", 1, seed=0, auto_reset=False, overrides={"n_dynamic_obstacles": 2})
     obs = task.reset(seeds=np.array([11]))
-    ref = SB3LeaderPolicy(shipped_model(f"{name}_leader.zip"), 1)
+    ref = SB3LeaderNet(shipped_model(f"{name}_leader.zip"), 1)
     pol = LEADER_POLICIES.make(name, speed_limit=task.speed_limit, goal_radius=task.world.scenario.goal_radius,
                                vessel_params=vp)
     w = task.world

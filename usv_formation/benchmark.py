@@ -239,7 +239,7 @@ def shipped_fig8(out: Path) -> list[str]:
     6-follower MHA-MAPPO and MAPPO models left (``usv_formation/models/*_6_followers.history.json``,
     one seed each, three stages at 5, 10 and 5 obstacles), as ``fig8_shipped_training.csv`` and
     ``fig8_shipped_6_followers.png``. Nothing is trained here; returns the files written."""
-    from .learn.policies import MODELS_DIR
+    from .policies.checkpoints import MODELS_DIR
 
     rows: list[dict] = []
     for method, label in (("mha_mappo", "MHA-MAPPO (shipped)"), ("mappo", "MAPPO (shipped)")):
@@ -631,7 +631,7 @@ class Benchmark:
 
     def _leader_model(self, method: str) -> tuple[str | None, str | None]:
         """(model path or None, reason it is missing or None)."""
-        from .learn.policies import shipped_model
+        from .policies.checkpoints import shipped_model
 
         if method not in ("gppo", "sac", "ddpg"):
             return None, None
@@ -643,7 +643,7 @@ class Benchmark:
         return (str(p), None) if p.exists() else (None, f"no shipped model usv_formation/models/{name}")
 
     def _follower_model(self, method: str, n: int) -> tuple[str | None, str | None]:
-        from .learn.policies import shipped_follower_model
+        from .policies.checkpoints import shipped_follower_model
 
         if method not in ("mha_mappo", "mappo"):
             return None, None

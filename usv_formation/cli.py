@@ -182,7 +182,7 @@ def _cmd_evaluate(args) -> int:
         if args.policy in FOLLOWER_POLICIES:
             model = args.model
             if model is None and args.policy not in ("forca", "fapf"):  # the classical ones have none
-                from .learn.policies import shipped_follower_model
+                from .policies.checkpoints import shipped_follower_model
 
                 model = str(shipped_follower_model(args.followers, args.policy))
             r = evaluate_followers(args.policy, model=model, n_followers=args.followers, obstacles=n,
@@ -191,7 +191,7 @@ def _cmd_evaluate(args) -> int:
         else:
             model = args.model
             if model is None and args.policy in LEARNED_LEADERS:
-                from .learn.policies import shipped_model
+                from .policies.checkpoints import shipped_model
 
                 model = str(shipped_model(LEARNED_LEADERS[args.policy]))
             r = evaluate_leader(args.policy, model=model, obstacles=n, episodes=args.episodes, seed=args.seed)

@@ -14,7 +14,7 @@ import numpy as np
 from ..core.guidance import LOSLeader
 from ..core.gym_env import unit_to_command
 from ..core.tasks import LEADER_OBS, LeaderTask
-from .policies import GPPOLeaderPolicy  # noqa: F401  (re-exported: it used to live here)
+from ..policies.checkpoints import GPPOLeaderNet  # noqa: F401  (re-exported: it used to live here)
 
 SB3_LEADER_POLICIES = ("sac", "ddpg")  # stable-baselines3 baselines (usv_formation.learn.sb3_leader)
 
@@ -30,7 +30,7 @@ def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 1
     if policy == "gppo":
         if not model:
             raise ValueError("policy 'gppo' needs --model PATH (a .pt with its .json sidecar)")
-        act = GPPOLeaderPolicy(model, episodes)
+        act = GPPOLeaderNet(model, episodes)
     elif policy == "los":
         los = LOSLeader(task.world)
         act = lambda task, obs: los()  # noqa: E731
@@ -41,10 +41,10 @@ def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 1
         classical = (APFLeader if policy == "apf" else DWALeader)(task.world, baseline_params)
         act = lambda task, obs: classical()  # noqa: E731
     elif policy in SB3_LEADER_POLICIES:  # SAC / DDPG (stable-baselines3); default: the shipped model
-        from .policies import SB3LeaderPolicy, shipped_model
+        from ..policies.checkpoints import SB3LeaderNet, shipped_model
 
         model = str(model or shipped_model(f"{policy}_leader.zip"))
-        act = SB3LeaderPolicy(model, episodes)
+        act = SB3LeaderNet(model, episodes)
     else:
         raise ValueError(f"policy {policy!r} is unknown; allowed: ['gppo', 'los', 'apf', 'dwa', 'sac', 'ddpg']")
     done = np.zeros(episodes, dtype=bool)
@@ -85,7 +85,7 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     from types import SimpleNamespace
 
     from .mappo import make_formation_task
-    from .policies import FollowerPolicy
+    from ..policies.checkpoints import FollowerActorNet
 
     if policy not in FOLLOWER_POLICIES:
         raise ValueError(f"policy {policy!r} is unknown; allowed: {list(FOLLOWER_POLICIES)}")
@@ -108,7 +108,7 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     else:
         if not model:
             raise ValueError(f"policy {policy!r} needs --model PATH (a .pt with its .json sidecar)")
-        act = FollowerPolicy(model, episodes, n_followers)
+        act = FollowerActorNet(model, episodes, n_followers)
     done = np.zeros(episodes, dtype=bool)
     success = np.zeros(episodes, dtype=bool)
     collision = np.zeros(episodes, dtype=bool)

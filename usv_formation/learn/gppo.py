@@ -23,7 +23,7 @@ import torch
 from ..core.gym_env import unit_to_command
 from ..core.rewards import load_reward_params
 from ..core.tasks import LEADER_OBS, LeaderTask
-from .networks import GRUActorCritic
+from ..policies.networks import GRUActorCritic
 from .ppo_losses import clipped_surrogate, gae
 from .training import (PPOConfig, load_training_state, recent_episodes, save_training_state, sequence_chunks,
                        train_loop)

@@ -27,8 +27,8 @@ from torch import nn
 from ..core.gym_env import unit_to_command
 from ..core.rewards import load_reward_params
 from ..core.tasks import FOLLOWER_OBS, FormationTask
-from .networks import GaussianGRUActor, make_critic
-from .policies import GPPOLeaderController, shipped_model
+from ..policies.networks import GaussianGRUActor, make_critic
+from ..policies.checkpoints import GPPOLeaderController, shipped_model
 from .ppo_losses import clipped_surrogate, clipped_value_loss, gae
 from .training import (PPOConfig, load_training_state, recent_episodes, save_training_state, sequence_chunks,
                        train_loop)

@@ -370,8 +370,8 @@ class LearnedFollowerPolicy(FollowerPolicy):
                  spacing: float | None = None, emergency_distance: float | None = None, **_ignored: Any):
         from ..core.rewards import load_reward_params  # noqa: PLC0415
         from ..core.vessel import VesselParams  # noqa: PLC0415
-        from ..learn.policies import FollowerPolicy as LearnedActor  # noqa: PLC0415 - torch only when used
-        from ..learn.policies import read_sidecar, shipped_follower_model  # noqa: PLC0415
+        from ..policies.checkpoints import FollowerActorNet as LearnedActor  # noqa: PLC0415 - torch only when used
+        from ..policies.checkpoints import read_sidecar, shipped_follower_model  # noqa: PLC0415
         from .leader_node import _check_model_file  # noqa: PLC0415
 
         vp = vessel_params or VesselParams.from_file()

@@ -38,7 +38,7 @@ Parameters:
   ``baseline_params``, default the shipped ``params/baselines.yaml``; ``dwa`` also reads
   ``control_period``, s, default the scenario's or 0.5);
   ``gppo``: the trained G-PPO leader (:class:`GPPOPolicy`), which behaves as
-  :class:`usv_formation.learn.policies.GPPOLeaderController` does in-process: GRU memory
+  :class:`usv_formation.policies.checkpoints.GPPOLeaderController` does in-process: GRU memory
   carried between steps and cleared at a new episode, speed range [0, ``speed_limit``], slowing
   down within ``slow_down_distance`` of the goal, and a hold (rudder 0, speed 0) once within
   ``goal_radius`` of it.
@@ -336,7 +336,7 @@ def _check_model_file(path: str, what: str, hint: str = "") -> Path:
 @register_leader_policy("gppo")
 class GPPOPolicy(LeaderPolicy):
     """The trained G-PPO leader (GRU actor, deterministic: the Gaussian's mean), as
-    :class:`usv_formation.learn.policies.GPPOLeaderController` drives it in-process.
+    :class:`usv_formation.policies.checkpoints.GPPOLeaderController` drives it in-process.
 
     Observation: the leader task's 31 features from odometry, lidar, goal and the *actual*
     rudder angle (:func:`usv_formation.ros.observations.leader_observation_from_state`). The
@@ -358,15 +358,15 @@ class GPPOPolicy(LeaderPolicy):
 
     @staticmethod
     def _load_net(path: Path):
-        from ..learn.policies import GPPOLeaderPolicy  # noqa: PLC0415 - torch only when used
+        from ..policies.checkpoints import GPPOLeaderNet  # noqa: PLC0415 - torch only when used
 
-        return GPPOLeaderPolicy(path, n_envs=1)
+        return GPPOLeaderNet(path, n_envs=1)
 
     def __init__(self, *, node: Node | None = None, model: str | None = None, speed_limit: float | None = None,
                  cruise_speed: float = 4.0, goal_radius: float = 10.0, slow_down_distance: float = 30.0,
                  vessel_params: VesselParams | None = None, scenario: Scenario | None = None,
                  route_lookahead: float = 150.0, **_ignored: Any):
-        from ..learn.policies import shipped_model  # noqa: PLC0415 - torch only when used
+        from ..policies.checkpoints import shipped_model  # noqa: PLC0415 - torch only when used
 
         vp = vessel_params or VesselParams.from_file()
         default = str(shipped_model(self.model_file))
@@ -446,7 +446,7 @@ class GPPOPolicy(LeaderPolicy):
 
 
 class _SB3Policy(GPPOPolicy):
-    """A SAC / DDPG leader trained with stable-baselines3 (:class:`usv_formation.learn.policies.SB3LeaderPolicy`).
+    """A SAC / DDPG leader trained with stable-baselines3 (:class:`usv_formation.policies.checkpoints.SB3LeaderNet`).
 
     For parity with the ``gppo`` node policy it is driven exactly as that one is: the same 31
     features (hence it too needs ``leader/joint_states``), the speed range scaled to
@@ -458,9 +458,9 @@ class _SB3Policy(GPPOPolicy):
 
     @staticmethod
     def _load_net(path: Path):
-        from ..learn.policies import SB3LeaderPolicy  # noqa: PLC0415 - stable-baselines3 only when used
+        from ..policies.checkpoints import SB3LeaderNet  # noqa: PLC0415 - stable-baselines3 only when used
 
-        return SB3LeaderPolicy(path, n_envs=1)
+        return SB3LeaderNet(path, n_envs=1)
 
 
 @register_leader_policy("sac")

@@ -54,7 +54,7 @@ Who drives what
   by a trained G-PPO leader (``leader_model``, default the shipped ``gppo_leader.pt``),
   deterministic, its speed range scaled to [0, the scenario's ``cruise_speed``] and holding
   still (rudder 0, speed 0) once it has come within ``goal_radius`` of the goal, as
-  :class:`usv_formation.learn.policies.GPPOLeaderController` does in-process. No F-ORCA
+  :class:`usv_formation.policies.checkpoints.GPPOLeaderController` does in-process. No F-ORCA
   imitation pre-training is done here (``init`` can start from the weights of an in-process run).
 
 Rewards and episodes (and where they can differ from the in-process tasks)
@@ -449,7 +449,7 @@ class FollowersLearner(_Learner):
         import torch  # noqa: PLC0415
 
         from ..learn.mappo import MAPPOConfig, MAPPOTrainer  # noqa: PLC0415
-        from ..learn.policies import GPPOLeaderPolicy, shipped_model  # noqa: PLC0415
+        from ..policies.checkpoints import GPPOLeaderNet, shipped_model  # noqa: PLC0415
 
         c = node.cfg
         self.algorithm = c["algorithm"]
@@ -469,7 +469,7 @@ class FollowersLearner(_Learner):
         self.rp = self.trainer.task.rp
         self.hidden = cfg.hidden
         self.torch = torch
-        self.leaders = {s.index: GPPOLeaderPolicy(leader_model, 1) for s in node.sims}
+        self.leaders = {s.index: GPPOLeaderNet(leader_model, 1) for s in node.sims}
         self.goal_scale = float(self.leaders[0].meta.get("goal_scale", c["goal_scale"]))
         self.arrived = {s.index: False for s in node.sims}
 

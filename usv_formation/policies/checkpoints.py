@@ -2,11 +2,11 @@
 deterministically (the Gaussian's mean), batched, with their GRU memory carried between
 steps and cleared where an episode starts.
 
-- ``GPPOLeaderPolicy``: the leader on the leader task's observations.
+- ``GPPOLeaderNet``: the leader on the leader task's observations.
 - ``GPPOLeaderController``: the same network driving the virtual leader of a formation task
   (it builds the leader's 31 features from the world itself).
-- ``FollowerPolicy``: the followers' shared MAPPO / MHA-MAPPO actor on (E, N, 36) observations.
-- ``SB3LeaderPolicy``: a SAC / DDPG leader (stable-baselines3 zip) on the leader task's observations.
+- ``FollowerActorNet``: the followers' shared MAPPO / MHA-MAPPO actor on (E, N, 36) observations.
+- ``SB3LeaderNet``: a SAC / DDPG leader (stable-baselines3 zip) on the leader task's observations.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ def shipped_follower_model(n_followers: int, algorithm: str = "mha_mappo") -> Pa
     return MODELS_DIR / f"{algorithm}_{n_followers}_followers.pt"
 
 
-class GPPOLeaderPolicy:
+class GPPOLeaderNet:
     """A trained G-PPO leader acting deterministically, batched over ``n_envs``."""
 
     def __init__(self, path: str | Path, n_envs: int):
@@ -73,7 +73,7 @@ class GPPOLeaderPolicy:
         return unit_to_command(self.act_unit(obs), task.rudder_limit, task.speed_limit)
 
 
-class GPPOLeaderController(GPPOLeaderPolicy):
+class GPPOLeaderController(GPPOLeaderNet):
     """The trained leader as a formation task's ``leader_controller``: ``controller(world)``.
 
     Its speed range is scaled to [0, ``speed_limit``], by default the scenario's leader
@@ -127,7 +127,7 @@ class GPPOLeaderController(GPPOLeaderPolicy):
         return cmd
 
 
-class SB3LeaderPolicy:
+class SB3LeaderNet:
     """A SAC or DDPG leader trained with stable-baselines3 (:mod:`usv_formation.learn.sb3_leader`):
     an SB3 ``.zip`` with its JSON sidecar, acting deterministically (SAC: the squashed mean;
     DDPG: the actor, no noise) on the leader task's 31 features, batched over ``n_envs``. The
@@ -168,7 +168,7 @@ class SB3LeaderPolicy:
         return unit_to_command(self.act_unit(obs), task.rudder_limit, task.speed_limit)
 
 
-class FollowerPolicy:
+class FollowerActorNet:
     """The followers' shared actor from a MAPPO or MHA-MAPPO checkpoint, for ``n_envs`` x N followers."""
 
     def __init__(self, path: str | Path, n_envs: int, n_followers: int | None = None):
