@@ -1,4 +1,4 @@
-"""AIS import (usv_formation/core/ais.py, ``usv-formation ais-import``) on small files made here.
+"""AIS import (usv_formation/ais/importer.py, ``usv-formation ais-import``) on small files made here.
 
 NMEA sentences are built with pyais' encoder, so that the decode path is the real one; the
 broken lines are broken by hand. Expected values are worked by hand in the comments.
@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from usv_formation.cli import main
-from usv_formation.core import ais
+from usv_formation import ais
 from usv_formation.core.scenario import load_scenario
 
 T0 = datetime(2024, 3, 2, 19, 16, tzinfo=timezone.utc).timestamp()  # 1709406960

@@ -274,7 +274,7 @@ def test_report_refuses_a_missing_bag(tmp_path, capsys):
 
 def _inverse_enu(x, y, origin):
     """Latitude and longitude of ENU (x, y) by Newton steps on the importer's own projection."""
-    from usv_formation.core.ais import project_enu
+    from usv_formation.ais import project_enu
 
     lat, lon = origin
     for _ in range(6):

@@ -275,7 +275,7 @@ def _cmd_scenarios(args) -> int:
 
 def _cmd_ais_import(args) -> int:
     """``ais-import``: AIS CSV / NMEA -> a scenario YAML with the ships as timed target-ship tracks (docs/ais.md)."""
-    from .core import ais
+    from . import ais
 
     keep = ais.AisFilter(
         start=ais.parse_utc(args.start, "--start") if args.start else None,

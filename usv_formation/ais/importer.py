@@ -928,8 +928,8 @@ def template_geo_origin(template: str | Path) -> tuple[float, float] | None:
     """A template's ``scenario.geo_origin`` ([lat, lon] deg of x = y = 0), or None if it has none.
     Ships imported into a template must use it, or they would sit in another frame than its
     obstacles and leader."""
-    from .params import load_ros_params
-    from .scenario import scenario_path
+    from ..core.params import load_ros_params
+    from ..core.scenario import scenario_path
 
     sc = load_ros_params(scenario_path(template)).get("scenario")
     if not isinstance(sc, Mapping) or "geo_origin" not in sc:
@@ -985,8 +985,8 @@ def write_scenario(result: AisImport, out: str | Path, *, template: str | Path |
 
     With ``template`` its scenario is kept and only ``target_ships`` (and ``ais``) replaced; the
     template's comments are not carried over (the file is written from the parsed YAML)."""
-    from .params import load_ros_params
-    from .scenario import load_scenario, scenario_path
+    from ..core.params import load_ros_params
+    from ..core.scenario import load_scenario, scenario_path
 
     out = Path(out)
     if out.suffix not in (".yaml", ".yml"):
@@ -1103,8 +1103,8 @@ def parse_mmsi_list(items: Sequence[str] | None) -> frozenset[int] | None:
 def template_clock_note(template: str | Path, result: AisImport) -> str | None:
     """A note when a template's ``start_clock`` (its t = 0) differs from this import's window start
     and no --start was given."""
-    from .params import load_ros_params
-    from .scenario import scenario_path
+    from ..core.params import load_ros_params
+    from ..core.scenario import scenario_path
 
     sc = load_ros_params(scenario_path(template)).get("scenario")
     clock = sc.get("start_clock") if isinstance(sc, Mapping) else None
