@@ -20,7 +20,8 @@ def data_tree(folder):
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(exclude=["test", "bench"]),
+    # the package and all its sub-packages (core, policies, learn, ros, ais, analysis); not test/, bench/
+    packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
     package_data={PACKAGE: ["models/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),

@@ -9,7 +9,7 @@ stochastic policy) first reaches ``--target`` (0.9 unless given; "not reached" o
 the final training success rate, and the deterministic success rate of the final actor on
 ``--eval-episodes`` fresh seeds. A plot of training success against steps, mean and spread
 over seeds, goes beside the JSON summary (with navigation time and average reward:
-``usv_formation.benchmark.plot_training``, the figure of ``usv-formation benchmark``'s Fig. 8).
+``usv_formation.analysis.benchmark.plot_training``, the figure of ``usv-formation benchmark``'s Fig. 8).
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    from usv_formation.benchmark import history_rows
+    from usv_formation.analysis.benchmark import history_rows
     from usv_formation.learn.evaluate import evaluate_followers
     from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer
 
@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = []
-    rows = []  # every history row, for the plot (usv_formation.benchmark's, as `usv-formation benchmark` fig8)
+    rows = []  # every history row, for the plot (usv_formation.analysis.benchmark's, as `usv-formation benchmark` fig8)
     for seed in args.seeds:  # alternate the critics so that machine load falls on both alike
         for critic in ("mha", "concat"):
             cfg = MAPPOConfig(n_followers=args.followers, n_dynamic_obstacles=args.obstacles, critic=critic,
@@ -81,7 +81,7 @@ def main(argv=None) -> int:
                   f"final training success {hist[-1]['success_rate']:.3f}, eval success {ev['success_rate']:.3f} "
                   f"({wall:.0f} s)", flush=True)
             (out / "summary.json").write_text(json.dumps({"args": vars(args), "runs": runs}, indent=2, default=float))
-    from usv_formation.benchmark import plot_training
+    from usv_formation.analysis.benchmark import plot_training
 
     plot_training(rows, out / "training_success.png", f"{args.followers} followers, {args.obstacles} dynamic obstacles",
                   x="steps", target=args.target)

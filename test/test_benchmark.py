@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from usv_formation import benchmark as bm
+from usv_formation.analysis import benchmark as bm
 from usv_formation.cli import main
 
 DOMAIN = 74  # this module's own ROS_DOMAIN_ID (conftest's fixtures follow it)
@@ -209,7 +209,7 @@ def test_write_results_needs_a_benchmark_folder(tmp_path, capsys):
 def test_ranking_checks_the_paper_claims_from_the_csv(tmp_path):
     """The ranking in docs/results.md is computed from the Fig. 9 CSV, and says when a claim
     cannot be checked instead of calling it true."""
-    from usv_formation.benchmark import ranking_markdown
+    from usv_formation.analysis.benchmark import ranking_markdown
 
     head = "figure,method,label,obstacles,episodes,success_rate,status\n"
     rows = ["fig9_leader,gppo,G-PPO,10,500,0.9,ok", "fig9_leader,sac,SAC,10,500,0.95,ok",

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usv_formation.core.encounters import (KNOTS_PER_MPS, encounter_table, formation_excursions,
-                                           relative_bearing_deg, ship_label, underway_mask)
+from usv_formation.analysis.encounters import (KNOTS_PER_MPS, encounter_table, formation_excursions,
+                                               relative_bearing_deg, ship_label, underway_mask)
 from usv_formation.core.params import ParameterError
 from usv_formation.core.route import RouteTracker, scenario_route
 from usv_formation.core.scenario import load_scenario
@@ -173,7 +173,7 @@ def _engine_panama(disturbance=None):
     """The Panama run in-process: the shipped G-PPO leader and 3-follower MHA-MAPPO model."""
     import torch
 
-    from usv_formation.core.rollout import Trajectory
+    from usv_formation.analysis.rollout import Trajectory
     from usv_formation.core.tasks import FormationTask
     from usv_formation.policies.checkpoints import (FollowerActorNet, GPPOLeaderController, shipped_follower_model,
                                               shipped_model)
@@ -214,7 +214,7 @@ def engine_run():
 
 
 def test_panama_in_process_reaches_the_goal_without_collision_and_reforms(engine_run):
-    from usv_formation.core.rollout import summarize
+    from usv_formation.analysis.rollout import summarize
 
     s = summarize(engine_run)
     assert s["outcome"] == "success", s
@@ -233,7 +233,7 @@ def test_panama_over_ros_records_a_bag_whose_report_matches_the_in_process_run(e
     """The README's main job: `usv-formation panama` (sim_node, leader_node, 3 follower_nodes over DDS),
     then `usv-formation report BAG` recomputes the same report from the bag alone."""
     from usv_formation.cli import main
-    from usv_formation.report import report_from_trajectory
+    from usv_formation.analysis.report import report_from_trajectory
     from usv_formation.ros.bag_reader import read_bag, read_bag_mcap
 
     for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR"):

@@ -30,7 +30,7 @@ from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 from conftest import wait_for  # noqa: E402
 from usv_formation.core.guidance import FORCAFollowers, LOSLeader, SteeringParams  # noqa: E402
 from usv_formation.core.params import ParameterError  # noqa: E402
-from usv_formation.core.rollout import summarize  # noqa: E402
+from usv_formation.analysis.rollout import summarize  # noqa: E402
 from usv_formation.core.scenario import load_scenario, parse_scenario  # noqa: E402
 from usv_formation.core.tasks import LeaderTask  # noqa: E402
 from usv_formation.core.vessel import VesselParams  # noqa: E402
@@ -384,7 +384,7 @@ def test_bag_readers_agree_with_each_other_and_with_what_was_written(tmp_path):
 
 
 def test_trajectory_from_bag_feeds_summary_and_plot(tmp_path):
-    from usv_formation.plots import plot_run
+    from usv_formation.analysis.plots import plot_run
 
     bag = _write_bag(tmp_path / "run", _run_items(n_steps=6))
     traj = trajectory_from_bag(bag)

@@ -10,7 +10,7 @@ from pettingzoo.test import parallel_api_test
 from usv_formation.core.guidance import FORCAFollowers, LOSLeader
 from usv_formation.core.gym_env import LeaderEnv
 from usv_formation.core.pettingzoo_env import FormationParallelEnv
-from usv_formation.core.rollout import run_episode, summarize
+from usv_formation.analysis.rollout import run_episode, summarize
 from usv_formation.core.tasks import FOLLOWER_OBS, LEADER_OBS, FormationTask, LeaderTask
 
 

@@ -21,6 +21,8 @@ import json
 import sys
 from pathlib import Path
 
+from .version import code_version
+
 
 # the nodes' policy values (leader_node / follower_node registries), checked here before any process starts
 ROS_LEADER_POLICIES = ["gppo", "los", "sac", "ddpg", "apf", "dwa"]
@@ -30,9 +32,9 @@ ROS_FOLLOWER_POLICIES = ["mha_mappo", "mappo", "forca", "fapf"]
 def _cmd_run(args) -> int:
     from tqdm import tqdm
 
-    from .core.rollout import run_episode, summarize
+    from .analysis.rollout import run_episode, summarize
     from .core.scenario import load_scenario
-    from .plots import plot_run
+    from .analysis.plots import plot_run
 
     overrides = {}
     if args.obstacles is not None:
@@ -227,21 +229,9 @@ def argv_is_cli() -> bool:
     return Path(sys.argv[0]).name in ("usv-formation", "cli.py", "__main__.py")
 
 
-def code_version() -> str | None:
-    """``git describe`` of the package's checkout (with -dirty), or None outside a git checkout."""
-    import subprocess
-
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
-                             capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
-
-
 def _cmd_benchmark(args) -> int:
-    """``benchmark``: the paper's comparisons (Figs. 7-12) into one folder (usv_formation/benchmark.py)."""
-    from . import benchmark as bm
+    """``benchmark``: the paper's comparisons (Figs. 7-12) into one folder (usv_formation/analysis/benchmark.py)."""
+    from .analysis import benchmark as bm
 
     if args.write_results:
         path = bm.write_results(args.out, args.write_results)
@@ -303,7 +293,7 @@ def _cmd_ais_import(args) -> int:
 
 def _cmd_report(args) -> int:
     """``report BAG``: Table 4, Fig. 13-style snapshots and the run's figures, from a bag alone."""
-    from .report import print_report, report_from_bag
+    from .analysis.report import print_report, report_from_bag
 
     bag = Path(args.bag)
     if not bag.exists():
@@ -318,7 +308,7 @@ def _cmd_report(args) -> int:
 
 def _cmd_panama(args) -> int:
     """``panama``: the README's main job, the Fig. 13 run as ROS processes, recorded, then reported from its bag."""
-    from .report import print_report, report_from_bag
+    from .analysis.report import print_report, report_from_bag
     from .ros.launch import record_ros_scenario
 
     out = Path(args.out)
@@ -439,7 +429,7 @@ def main(argv=None) -> int:
     ai.add_argument("--report", default=None, metavar="FILE.json", help="write settings, counts, ships and all issues")
     ai.add_argument("--max-issues", type=int, default=20, help="issues printed (all go to --report; default 20)")
     ai.set_defaults(func=_cmd_ais_import)
-    from .benchmark import BUDGETS, LEADER_SEED_BASE, FOLLOWER_SEED_BASE, PARTS, budget_table
+    from .analysis.benchmark import BUDGETS, LEADER_SEED_BASE, FOLLOWER_SEED_BASE, PARTS, budget_table
 
     bmp = sub.add_parser("benchmark", help="the paper's comparisons (Figs. 7-12): curves, tables, ROS scenario bags",
                          description="Training curves (Figs. 7-8), success and navigation time against obstacles "

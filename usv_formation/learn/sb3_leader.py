@@ -346,7 +346,7 @@ def train_sb3_leader(algorithm: str, total_steps: int, seed: int = 0, out: str |
               "total_steps": int(total_steps), "seed": int(seed), "reward_scale": reward_scale,
               "reward_overrides": overrides, "log_every": int(log_every), "hyper": params,
               "policy_net_arch": _net_arch(model)}
-    from ..cli import code_version  # the helper G-PPO's sidecar uses
+    from ..version import code_version  # the helper G-PPO's sidecar uses
 
     extra = {"config": config, "obstacles": int(n_dynamic_obstacles), "reproduce": command,
              "code_version": code_version(), "torch_threads": torch.get_num_threads()}

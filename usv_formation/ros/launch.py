@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..core.rollout import summarize
+from ..analysis.rollout import summarize
 from ..core.scenario import load_scenario
 
 
@@ -50,7 +50,7 @@ def run_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, distu
     ``leader_policy`` / ``follower_policy`` are the nodes' ``policy`` parameters (learned ones
     load the shipped models)."""
     from .bag_reader import trajectory_from_bag
-    from ..plots import plot_run
+    from ..analysis.plots import plot_run
 
     run = record_ros_scenario(scenario, out_dir, seed=seed, disturbance=disturbance, timeout_s=timeout_s, echo=echo,
                               leader_policy=leader_policy, follower_policy=follower_policy)

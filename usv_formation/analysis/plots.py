@@ -11,8 +11,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
-from .core.geometry import box_corners  # noqa: E402
-from .core.rollout import Trajectory  # noqa: E402
+from ..core.geometry import box_corners  # noqa: E402
+from .rollout import Trajectory  # noqa: E402
 
 
 def _save(fig, path: str | Path, dpi: int) -> Path:

@@ -5,7 +5,7 @@ places, target-ship markers, the sim's status), and writes into the output folde
 
 - ``table4.md`` / ``table4.csv``: per follower and target ship, the minimum distance (n mile,
   and metres), the encounter angle, the follower's maximum and minimum speed (kn): the
-  paper's Table 4 (definitions in :mod:`usv_formation.core.encounters`), with the paper's
+  paper's Table 4 (definitions in :mod:`usv_formation.analysis.encounters`), with the paper's
   own figures beside ours for the Panama scenario;
 - ``snapshots.png``: eight snapshots of the run in the manner of Fig. 13 (a)-(h);
 - ``<scenario>.png``: the four panels (trajectories, speeds, rudder, formation error);
@@ -92,10 +92,10 @@ def write_table4_csv(table: dict, path: Path, paper: bool) -> None:
 
 
 def report_from_trajectory(traj, out_dir: str | Path, *, source: str = "", extra: dict | None = None) -> dict:
-    """Write the report files of a run's :class:`~usv_formation.core.rollout.Trajectory`; returns report.json's dict."""
-    from .core.encounters import encounter_table, formation_excursions, ship_label
-    from .core.rewards import load_reward_params
-    from .core.rollout import summarize
+    """Write the report files of a run's :class:`~usv_formation.analysis.rollout.Trajectory`; returns report.json's dict."""
+    from .encounters import encounter_table, formation_excursions, ship_label
+    from ..core.rewards import load_reward_params
+    from .rollout import summarize
     from .plots import plot_run, plot_snapshots
 
     out = Path(out_dir)
@@ -127,7 +127,7 @@ def report_from_trajectory(traj, out_dir: str | Path, *, source: str = "", extra
 def report_from_bag(bag: str | Path, out_dir: str | Path, scenario: str | None = None, extra: dict | None = None) -> dict:
     """The report of a recorded run; ``scenario`` overrides the one the bag's status names;
     ``extra`` (facts the bag does not hold, e.g. the run's disturbance) goes into report.json."""
-    from .ros.bag_reader import trajectory_from_bag
+    from ..ros.bag_reader import trajectory_from_bag
 
     traj = trajectory_from_bag(bag, scenario)
     return report_from_trajectory(traj, out_dir, source=str(bag), extra=extra)

@@ -239,7 +239,7 @@ def shipped_fig8(out: Path) -> list[str]:
     6-follower MHA-MAPPO and MAPPO models left (``usv_formation/models/*_6_followers.history.json``,
     one seed each, three stages at 5, 10 and 5 obstacles), as ``fig8_shipped_training.csv`` and
     ``fig8_shipped_6_followers.png``. Nothing is trained here; returns the files written."""
-    from .policies.checkpoints import MODELS_DIR
+    from ..policies.checkpoints import MODELS_DIR
 
     rows: list[dict] = []
     for method, label in (("mha_mappo", "MHA-MAPPO (shipped)"), ("mappo", "MAPPO (shipped)")):
@@ -399,7 +399,7 @@ class Benchmark:
         old = self.out / "manifest.json"
         # what an earlier run left in the folder for the parts not run now stays described
         prev = json.loads(old.read_text()) if old.exists() else {}
-        from .cli import code_version
+        from ..version import code_version
 
         self.manifest = {
             "command": command, "budget": asdict(budget), "seed": self.seed,
@@ -537,7 +537,7 @@ class Benchmark:
             path = self.out / "fig7" / f"gppo_seed{seed}.pt"
 
             def run():
-                from .learn.gppo import GPPOConfig, GPPOTrainer
+                from ..learn.gppo import GPPOConfig, GPPOTrainer
 
                 cfg = GPPOConfig(n_dynamic_obstacles=LEADER_TRAIN_OBSTACLES, n_envs=b.leader_envs, seed=seed,
                                  total_steps=0, reward_overrides=dict(LEADER_REWARD_OVERRIDES))
@@ -551,7 +551,7 @@ class Benchmark:
             path = self.out / "fig7" / f"{method}_seed{seed}.zip"
 
             def run():
-                from .learn.sb3_leader import train_sb3_leader
+                from ..learn.sb3_leader import train_sb3_leader
 
                 t0 = time.time()
                 res = train_sb3_leader(method, b.sb3_steps, seed=seed, out=path, n_dynamic_obstacles=LEADER_TRAIN_OBSTACLES,
@@ -585,7 +585,7 @@ class Benchmark:
                     path = self.out / "fig8" / f"{method}_{n}_followers_seed{seed}.pt"
 
                     def run(critic=critic, method=method, label=label, n=n, seed=seed, path=path):
-                        from .learn.mappo import MAPPOConfig, MAPPOTrainer
+                        from ..learn.mappo import MAPPOConfig, MAPPOTrainer
 
                         cfg = MAPPOConfig(n_followers=n, critic=critic, n_dynamic_obstacles=FOLLOWER_TRAIN_OBSTACLES,
                                           n_envs=b.follower_envs, total_steps=0, seed=seed,
@@ -631,7 +631,7 @@ class Benchmark:
 
     def _leader_model(self, method: str) -> tuple[str | None, str | None]:
         """(model path or None, reason it is missing or None)."""
-        from .policies.checkpoints import shipped_model
+        from ..policies.checkpoints import shipped_model
 
         if method not in ("gppo", "sac", "ddpg"):
             return None, None
@@ -643,7 +643,7 @@ class Benchmark:
         return (str(p), None) if p.exists() else (None, f"no shipped model usv_formation/models/{name}")
 
     def _follower_model(self, method: str, n: int) -> tuple[str | None, str | None]:
-        from .policies.checkpoints import shipped_follower_model
+        from ..policies.checkpoints import shipped_follower_model
 
         if method not in ("mha_mappo", "mappo"):
             return None, None
@@ -657,7 +657,7 @@ class Benchmark:
         """Evaluate every entry (a method) at 1..10 obstacles; write ``<name>.csv/.md/.png``."""
         from tqdm import tqdm
 
-        from .learn.evaluate import evaluate_followers, evaluate_leader
+        from ..learn.evaluate import evaluate_followers, evaluate_leader
 
         E = self.fig9_episodes
         rows: list[dict] = []
@@ -740,8 +740,8 @@ class Benchmark:
 
     # ---------------------------------------------------------------- Figs. 10-12
     def _ros(self, part: str) -> None:
-        from .core.scenario import load_scenario, scenario_path
-        from .ros.launch import run_ros_scenario
+        from ..core.scenario import load_scenario, scenario_path
+        from ..ros.launch import run_ros_scenario
 
         scenario, folder, about = SCENARIOS[part]
         out = self.out / folder

@@ -11,9 +11,11 @@ from typing import Callable
 
 import numpy as np
 
-from .guidance import FORCAFollowers, LOSLeader
-from .scenario import Scenario, load_scenario
-from .tasks import FormationTask
+from ..core.scenario import Scenario
+from ..core.tasks import FormationTask
+from ..policies.base import FollowerContext
+from ..policies.engine import EngineFollowers
+from ..policies.forca import FORCAPolicy
 
 
 @dataclass
@@ -62,12 +64,14 @@ class Trajectory:
 def run_episode(scenario: str | Scenario, *, seed: int = 0, disturbance: str | None = None,
                 leader: Callable | None = None, followers: Callable | None = None,
                 progress: Callable[[float], None] | None = None) -> Trajectory:
-    """Simulate one episode; controllers default to LOS (leader) and F-ORCA (followers)."""
+    """Simulate one episode; controllers default to LOS (leader,
+    :class:`usv_formation.core.guidance.LOSLeader`, the formation task's default) and F-ORCA
+    (followers, :class:`usv_formation.policies.forca.FORCAPolicy` on the engine's senses)."""
     task = FormationTask(scenario, 1, seed=seed, auto_reset=False, disturbance=disturbance,
                          leader_controller=leader)
     w = task.world
     task.reset(seeds=np.array([seed]))
-    follow = followers or FORCAFollowers(w)
+    follow = followers or EngineFollowers(FORCAPolicy(FollowerContext.from_world(w)))
     traj = Trajectory(w.scenario)
 
     def record(cmd_speed):
