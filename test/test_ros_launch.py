@@ -3,7 +3,7 @@
 import os
 
 from usv_formation.ros.bag_reader import read_bag, read_bag_mcap
-from usv_formation.ros.launch import run_ros_scenario
+from usv_formation.analysis.ros_run import run_ros_scenario
 
 
 def _children_alive(pids):

@@ -58,7 +58,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_ros_run(args) -> int:
-    from .ros.launch import run_ros_scenario
+    from .analysis.ros_run import run_ros_scenario
 
     s = run_ros_scenario(args.scenario, args.out, seed=args.seed, disturbance=args.disturbance or "",
                          timeout_s=args.timeout, leader_policy=args.leader_policy, follower_policy=args.follower_policy)

@@ -741,7 +741,7 @@ class Benchmark:
     # ---------------------------------------------------------------- Figs. 10-12
     def _ros(self, part: str) -> None:
         from ..core.scenario import load_scenario, scenario_path
-        from ..ros.launch import run_ros_scenario
+        from .ros_run import run_ros_scenario
 
         scenario, folder, about = SCENARIOS[part]
         out = self.out / folder

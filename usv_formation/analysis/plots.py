@@ -12,7 +12,7 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
 from ..core.geometry import box_corners  # noqa: E402
-from .rollout import Trajectory  # noqa: E402
+from ..core.trajectory import Trajectory  # noqa: E402
 
 
 def _save(fig, path: str | Path, dpi: int) -> Path:

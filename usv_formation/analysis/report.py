@@ -92,10 +92,10 @@ def write_table4_csv(table: dict, path: Path, paper: bool) -> None:
 
 
 def report_from_trajectory(traj, out_dir: str | Path, *, source: str = "", extra: dict | None = None) -> dict:
-    """Write the report files of a run's :class:`~usv_formation.analysis.rollout.Trajectory`; returns report.json's dict."""
+    """Write the report files of a run's :class:`~usv_formation.core.trajectory.Trajectory`; returns report.json's dict."""
     from .encounters import encounter_table, formation_excursions, ship_label
     from ..core.rewards import load_reward_params
-    from .rollout import summarize
+    from ..core.trajectory import summarize
     from .plots import plot_run, plot_snapshots
 
     out = Path(out_dir)

@@ -13,7 +13,7 @@ messages of each topic in recording order and ``t_ns`` the receive (log) time in
 nested dicts and lists, so the two can be compared. :func:`read_bag_raw` gives the serialized
 (CDR) bytes with each topic's type, as :mod:`usv_formation.ros.replay_node` publishes them.
 
-:func:`trajectory_from_bag` rebuilds a :class:`usv_formation.analysis.rollout.Trajectory` from a
+:func:`trajectory_from_bag` rebuilds a :class:`usv_formation.core.trajectory.Trajectory` from a
 recorded sim run so that ``usv_formation.analysis.plots.plot_run`` and ``rollout.summarize`` work on
 bags. What a bag does not hold is approximated, see its docstring.
 
@@ -311,7 +311,7 @@ def _markers_to_obstacles(marker_arrays, stamps_ns: np.ndarray):
 
 
 def trajectory_from_bag(path: str | Path, scenario=None, *, namespace: str = "", reader: str = "rosbags"):
-    """A :class:`~usv_formation.analysis.rollout.Trajectory` of a recorded sim run.
+    """A :class:`~usv_formation.core.trajectory.Trajectory` of a recorded sim run.
 
     Steps are the stamps at which every vessel's ``odom`` was recorded (the sim stamps all
     observations of one step alike); ``namespace`` selects a namespaced world (found by itself
@@ -329,7 +329,7 @@ def trajectory_from_bag(path: str | Path, scenario=None, *, namespace: str = "",
     distance to the nearest surface; beams are 15 deg apart). As in :func:`run_episode`,
     the command recorded at step k is the one that answered step k-1 (0 at the start).
     """
-    from ..analysis.rollout import Trajectory
+    from ..core.trajectory import Trajectory
 
     ns = namespace.strip("/")
     pre = f"/{ns}/" if ns else "/"

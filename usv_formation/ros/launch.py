@@ -18,7 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-from ..analysis.rollout import summarize
 from ..core.scenario import load_scenario
 
 
@@ -41,27 +40,6 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
             return
         except subprocess.TimeoutExpired:
             continue
-
-
-def run_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, disturbance: str = "",
-                     timeout_s: float = 600.0, echo=print, leader_policy: str = "gppo",
-                     follower_policy: str = "mha_mappo") -> dict:
-    """Run ``scenario`` as ROS processes; returns the summary computed from the recorded bag.
-    ``leader_policy`` / ``follower_policy`` are the nodes' ``policy`` parameters (learned ones
-    load the shipped models)."""
-    from .bag_reader import trajectory_from_bag
-    from ..analysis.plots import plot_run
-
-    run = record_ros_scenario(scenario, out_dir, seed=seed, disturbance=disturbance, timeout_s=timeout_s, echo=echo,
-                              leader_policy=leader_policy, follower_policy=follower_policy)
-    sc = load_scenario(scenario)
-    out = Path(out_dir)
-    traj = trajectory_from_bag(run["bag"], sc)
-    summary = summarize(traj)
-    summary.update(run)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    summary["plot"] = str(plot_run(traj, out / f"{sc.name}.png", title=f"{sc.name} over ROS 2 ({traj.outcome}, {summary['time_s']:.1f} s)"))
-    return summary
 
 
 def record_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, disturbance: str = "",
