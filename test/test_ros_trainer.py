@@ -23,15 +23,17 @@ from std_msgs.msg import String  # noqa: E402
 
 from conftest import wait_for  # noqa: E402
 from usv_formation.core.gym_env import unit_to_command  # noqa: E402
+from usv_formation.core.observations import leader_features  # noqa: E402
 from usv_formation.core.rewards import load_reward_params  # noqa: E402
 from usv_formation.core.tasks import LEADER_OBS, LeaderTask  # noqa: E402
+from usv_formation.learn.topic_rollouts import (  # noqa: E402
+    TrainerConfigError, leader_terms, leader_transition, normalise_namespaces)
 from usv_formation.policies.networks import GRUActorCritic  # noqa: E402
 from usv_formation.policies.checkpoints import GPPOLeaderNet  # noqa: E402
 from usv_formation.ros import convert  # noqa: E402
 from usv_formation.ros.bag_reader import read_bag  # noqa: E402
-from usv_formation.ros.observations import leader_observation_from_msgs  # noqa: E402
-from usv_formation.ros.trainer_node import (  # noqa: E402
-    CHECKPOINT_QOS, TrainerConfigError, leader_terms, leader_transition, normalise_namespaces)
+from usv_formation.ros.senses import leader_senses_from_msgs  # noqa: E402
+from usv_formation.ros.trainer_node import CHECKPOINT_QOS  # noqa: E402
 
 DOMAIN = 215 + os.getpid() % 18  # this module's own range (215..232, valid ROS 2 domain ids on Linux)
 PROCESS_ENV = {"NUMBA_NUM_THREADS": "1"}  # for the processes the tests start (conftest ros_env)
@@ -94,15 +96,15 @@ def test_leader_features_and_rewards_from_messages_equal_the_leader_task():
         return odom, scan, goal, js
 
     odom, scan, goal, js = messages()
-    prev = leader_terms(odom, scan, w.goal[0])
+    prev = leader_terms(leader_senses_from_msgs(odom, scan, w.goal[0], js))
     checked = 0
     for _ in range(60):
-        x = leader_observation_from_msgs(odom, scan, w.goal[0], convert.rudder_from_joint_state(js))
+        x = leader_features(leader_senses_from_msgs(odom, scan, w.goal[0], js))[0]
         np.testing.assert_allclose(x, task.observe()[0], atol=1e-6)
         a = unit_to_command(rng.uniform(-1, 1, size=(1, 2)), task.rudder_limit, task.speed_limit)
         _, rew, term, trunc, info = task.step(a)
         odom, scan, goal, js = messages()
-        now = leader_terms(odom, scan, [goal.pose.position.x, goal.pose.position.y])
+        now = leader_terms(leader_senses_from_msgs(odom, scan, [goal.pose.position.x, goal.pose.position.y], js))
         r, success, terminated = leader_transition(prev["d_goal"], now, bool(info["collision"][0]),
                                                    w.scenario.goal_radius, lp)
         assert r == pytest.approx(float(rew[0]), abs=1e-3)
