@@ -40,3 +40,12 @@ class EngineLeader:
 
     def __call__(self, world=None) -> np.ndarray:
         return self.policy.act(leader_senses(world or self.world))
+
+
+def engine_followers(name: str, world, **options) -> EngineFollowers:
+    """The registered follower policy ``name`` for every follower of ``world``, as a task's
+    follower driver (e.g. ``engine_followers("forca", world)``: the engine's F-ORCA)."""
+    from .base import FollowerContext
+    from .registry import FOLLOWER_POLICIES
+
+    return EngineFollowers(FOLLOWER_POLICIES.get(name)(FollowerContext.from_world(world), world.n_envs, **options), world)

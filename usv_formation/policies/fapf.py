@@ -33,8 +33,7 @@ with the repulsion ``R_i = sum_l alpha (x_i - x_ob^l)`` of eq. 24, as implemente
   that stops cannot turn; see ``forca_command``).
 
 :func:`fapf_velocity` and :func:`fapf_command` are the pure law for any leading batch axes;
-``follower_node``'s ``fapf`` policy calls them on its own messages and :class:`FAPFFollowers`
-on a :class:`~usv_formation.core.world.World` (its expected positions and follower scans).
+:class:`FAPFPolicy` runs them on the followers' senses, in the engine and in ``follower_node`` alike.
 Parameters: section ``fapf`` of ``params/baselines.yaml``.
 """
 
@@ -45,14 +44,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .apf import load_baseline_section
-from .guidance import SteeringParams, forca_command
-from .lidar import beam_angles
-from .params import check_range, get_float
-from .vessel import body_to_world
-from .world import World
+from ..core.guidance import SteeringParams, forca_command
+from ..core.lidar import beam_angles
+from ..core.params import ParameterError, check_range, get_float, get_section, load_ros_params, params_dir
+from ..core.scan_orca import place_from_leader
+from ..core.senses import BEAM_ANGLES, FollowerSenses
+from .base import FollowerContext, FollowerPolicy
+from .registry import register_follower_policy
 
-__all__ = ["FAPFParams", "fapf_repulsion", "fapf_velocity", "fapf_command", "FAPFFollowers"]
+__all__ = ["FAPFParams", "fapf_repulsion", "fapf_velocity", "fapf_command", "FAPFPolicy", "load_baseline_section"]
+
+
+def load_baseline_section(section: str, path: str | Path | None = None):
+    """The mapping ``section`` of ``params/baselines.yaml`` (or of the file ``path``)."""
+    p = load_ros_params(Path(path) if path else params_dir() / "baselines.yaml")
+    return get_section(p, section)
 
 
 @dataclass(frozen=True)
@@ -127,21 +133,31 @@ def fapf_command(eta, nu, ranges, expected_xy, leader_velocity, chi, params: FAP
     return rudder, speed, v
 
 
-class FAPFFollowers:
-    """F-APF for the followers of every environment of a world: ``followers(world) -> (E, F, 2)``."""
+@register_follower_policy("fapf")
+class FAPFPolicy(FollowerPolicy):
+    """F-APF (eqs. 24-25) from the followers' senses: consensus toward the expected position
+    (from the leader's odometry) plus repulsion from the own lidar returns. Memoryless.
 
-    def __init__(self, world: World, params: FAPFParams | None = None):
-        self.world = world
-        self.params = params or FAPFParams.from_file()
-        self.steering = SteeringParams.from_world(world)
+    ``params``: an :class:`FAPFParams`, or ``baseline_params``: a parameter file (default the
+    shipped ``params/baselines.yaml``, section ``fapf``)."""
 
-    def reset(self, env_mask=None) -> None:
-        """Nothing to forget: the law has no memory."""
+    options = {"baseline_params": ("", str, "classical baselines' parameter file (default: shipped params/baselines.yaml)")}
 
-    def __call__(self, world: World | None = None) -> np.ndarray:
-        w = world or self.world
-        eta, nu = w.vessels.eta, w.vessels.nu
-        lead_v = body_to_world(eta[:, 0, 2], nu[:, 0, :2])[:, None, :]
-        rudder, speed, _ = fapf_command(eta[:, 1:], nu[:, 1:], w.obs["follower_scan"], w.obs["expected"], lead_v,
-                                        w.obs["chi"][:, None], self.params, self.steering)
+    def __init__(self, ctx: FollowerContext, n_envs: int = 1, *, params: FAPFParams | None = None,
+                 baseline_params: str = "", **_ignored):
+        if params is None:
+            try:
+                params = FAPFParams.from_file(baseline_params or None)
+            except ParameterError as e:
+                raise ParameterError(f"parameter 'baseline_params': {e}") from None
+        self.ctx = ctx
+        self.params = params
+        self.steering = ctx.steering
+
+    def act(self, senses: FollowerSenses) -> np.ndarray:
+        c = self.ctx
+        chi, expected, lead_v = place_from_leader(senses.leader_eta, senses.leader_nu, c.offsets_d, c.offsets_theta,
+                                                  c.fp.min_course_speed)
+        rudder, speed, _ = fapf_command(senses.eta, senses.nu, senses.ranges, expected, lead_v[:, None, :],
+                                        chi[:, None], self.params, self.steering, senses.range_max, BEAM_ANGLES)
         return np.stack([rudder, speed], axis=-1)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.guidance import forca_command
+from ..core.params import ParameterError
 from ..core.scan_orca import ScanORCAResult, scan_orca
 from ..core.senses import FollowerSenses
 from .base import FollowerContext, FollowerPolicy
@@ -30,10 +31,12 @@ DEADLOCK_BIAS_DEG = 20.0
 class FORCAPolicy(FollowerPolicy):
     """F-ORCA (module docstring); ``deadlock_bias_deg = 0`` is ORCA without the tie-break."""
 
-    def __init__(self, ctx: FollowerContext, *, stop_speed: float = 0.15, deadlock_bias_deg: float = DEADLOCK_BIAS_DEG,
+    options = {"deadlock_bias_deg": (DEADLOCK_BIAS_DEG, float, "deg; ORCA deadlock tie-break, 0: off")}
+
+    def __init__(self, ctx: FollowerContext, n_envs: int = 1, *, stop_speed: float = 0.15, deadlock_bias_deg: float = DEADLOCK_BIAS_DEG,
                  **_ignored):
         if not (np.isfinite(deadlock_bias_deg) and 0.0 <= deadlock_bias_deg <= 90.0):
-            raise ValueError(f"deadlock_bias_deg must be in [0, 90] deg, got {deadlock_bias_deg}")
+            raise ParameterError(f"parameter 'deadlock_bias_deg' must be in [0, 90] deg, got {deadlock_bias_deg}")
         self.ctx = ctx
         self.steering = ctx.steering
         self.stop_speed = float(stop_speed)
