@@ -4,7 +4,7 @@
 
 One step is what ``leader_node policy:=gppo`` / ``follower_node policy:=mha_mappo`` do per
 observation once its messages are in: the messages turned into the node's observation
-(``LeaderObservation.from_msgs`` / ``FollowerObservation.from_msgs``), the 31 / 36 features
+(``ros.senses.leader_senses_from_msgs`` / ``FollowerObservation.from_msgs``), the 31 / 36 features
 built (for the follower including ORCA on its own lidar returns, ``forca_from_senses``), the
 GRU forward pass (torch, one thread, as in the nodes) and the command. DDS transport and the
 executor are not included (see ``bench/ros_lockstep.py`` for whole lockstep steps).
@@ -44,7 +44,9 @@ from usv_formation.core.world import FormationParams  # noqa: E402
 from usv_formation.policies.checkpoints import shipped_follower_model  # noqa: E402
 from usv_formation.ros import convert as cv  # noqa: E402
 from usv_formation.ros.follower_node import FOLLOWER_POLICIES, FollowerObservation, follower_offset  # noqa: E402
-from usv_formation.ros.leader_node import LEADER_POLICIES, LeaderObservation  # noqa: E402
+from usv_formation.policies import LeaderContext  # noqa: E402
+from usv_formation.ros.leader_node import make_leader_policy  # noqa: E402
+from usv_formation.ros.senses import leader_senses_from_msgs  # noqa: E402
 
 WARMUP = 50
 
@@ -102,7 +104,8 @@ def main() -> int:
     steps, sc = recorded_messages(n)
 
     vp, fp = VesselParams.from_file(), FormationParams.from_file()
-    leader = LEADER_POLICIES.make("gppo", cruise_speed=4.0, goal_radius=sc.goal_radius, vessel_params=vp)
+    leader = make_leader_policy("gppo", LeaderContext(fp, vp, sc.control_period), cruise_speed=4.0,
+                                goal_radius=sc.goal_radius)
 
     tmp = None
     model = Path(args.follower_model) if args.follower_model else shipped_follower_model(sc.n_followers, "mha_mappo")
@@ -120,11 +123,11 @@ def main() -> int:
 
     def lead_step(m):
         odom, scan, js, goal = m[0]
-        return leader.act(LeaderObservation.from_msgs(odom, scan, goal, js))
+        return leader.act(leader_senses_from_msgs(odom, scan, goal, js))[0]
 
     def lead_obs(m):
         odom, scan, js, goal = m[0]
-        return leader.observation(LeaderObservation.from_msgs(odom, scan, goal, js))
+        return leader.features(leader_senses_from_msgs(odom, scan, goal, js))[0]
 
     def fol_step(m):
         odom, scan, js, lodom = m[1]

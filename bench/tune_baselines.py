@@ -40,9 +40,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from usv_formation.core.apf import APFParams  # noqa: E402
-from usv_formation.core.dwa import DWAParams  # noqa: E402
-from usv_formation.core.fapf import FAPFParams  # noqa: E402
+from usv_formation.policies.apf import APFParams  # noqa: E402
+from usv_formation.policies.dwa import DWAParams  # noqa: E402
+from usv_formation.policies.fapf import FAPFParams  # noqa: E402
 
 GRIDS = {
     "apf": {"repulsion_gain": [2000.0, 8000.0, 32000.0, 64000.0, 128000.0],

@@ -16,9 +16,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from usv_formation.core.apf import APFLeader, APFParams, apf_command, apf_force
+from usv_formation.policies.apf import APFPolicy, APFParams, apf_command, apf_force
 from usv_formation.core.guidance import SteeringParams, heading_rudder
-from usv_formation.core.dwa import DWALeader, DWAParams, dwa_command, dwa_plan, dynamic_window
+from usv_formation.policies.dwa import DWAPolicy, DWAParams, dwa_command, dwa_plan, dynamic_window
+from usv_formation.policies.base import LeaderContext
+from usv_formation.policies.engine import EngineLeader
 from usv_formation.core.fapf import FAPFFollowers, FAPFParams, fapf_command, fapf_repulsion, fapf_velocity
 from usv_formation.core.lidar import beam_angles
 from usv_formation.core.params import ParameterError
@@ -120,7 +122,7 @@ def test_apf_is_repelled_by_an_obstacle_in_the_engine():
                          "formation": {"layout": "column", "n_followers": 1, "spacing": 15.0},
                          "obstacles": {"circles": [80.0, 2.0, 6.0]}})
     task = LeaderTask(sc, 1, auto_reset=False)
-    lead = APFLeader(task.world)
+    lead = EngineLeader(APFPolicy(LeaderContext.from_world(task.world)), task.world)
     closest, y_at_obstacle = math.inf, None
     for _ in range(200):
         obs, rew, term, trunc, info = task.step(lead())
@@ -232,7 +234,7 @@ def test_dwa_reaches_the_goal_in_an_empty_arena():
                          "leader": {"start": [0.0, 0.0, 0.0], "goal": [150.0, 90.0], "cruise_speed": 4.0},
                          "formation": {"layout": "column", "n_followers": 1, "spacing": 15.0}})
     task = LeaderTask(sc, 1, auto_reset=False)
-    lead = DWALeader(task.world)
+    lead = EngineLeader(DWAPolicy(LeaderContext.from_world(task.world)), task.world)
     for _ in range(240):
         obs, rew, term, trunc, info = task.step(lead())
         if term[0] or trunc[0]:

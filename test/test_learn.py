@@ -15,7 +15,8 @@ from usv_formation.core.tasks import FOLLOWER_OBS  # noqa: E402
 from usv_formation.learn.imitation import command_to_unit  # noqa: E402
 from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer  # noqa: E402
 from usv_formation.policies.networks import AttentionCritic, ConcatCritic, make_critic  # noqa: E402
-from usv_formation.policies.checkpoints import FollowerActorNet, GPPOLeaderController, shipped_model  # noqa: E402
+from usv_formation.policies.checkpoints import FollowerActorNet, shipped_model  # noqa: E402
+from usv_formation.policies.leaders import GPPOPolicy  # noqa: E402
 from usv_formation.learn.ppo_losses import clipped_surrogate, clipped_value_loss, gae  # noqa: E402
 
 
@@ -198,14 +199,14 @@ def test_follower_policy_resets_memory_per_environment(tmp_path):
 
 
 class _Recorder:
-    """Wraps a leader controller and keeps what it commanded and whether it had arrived."""
+    """Wraps a leader controller (an EngineLeader) and keeps what it commanded and whether it had arrived."""
 
     def __init__(self, inner):
         self.inner, self.log = inner, []
 
     def __call__(self, world=None):
         cmd = self.inner(world)
-        self.log.append((cmd.copy(), self.inner.arrived.copy()))
+        self.log.append((cmd.copy(), self.inner.policy.arrived.copy()))
         return cmd
 
     def reset(self, env_mask=None):
@@ -218,7 +219,7 @@ def test_trained_leader_drives_the_formation_task_and_holds_at_its_goal():
 
     assert shipped_model("gppo_leader.pt").exists()
     task = make_formation_task(small_cfg(leader="gppo", n_dynamic_obstacles=1), 4, seed=11, auto_reset=False)
-    assert isinstance(task.leader, GPPOLeaderController)
+    assert isinstance(task.leader.policy, GPPOPolicy)
     task.leader = rec = _Recorder(task.leader)
     task.reset(seeds=11 + np.arange(4))
     forca = FORCAFollowers(task.world)

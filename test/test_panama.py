@@ -175,13 +175,15 @@ def _engine_panama(disturbance=None):
 
     from usv_formation.analysis.rollout import Trajectory
     from usv_formation.core.tasks import FormationTask
-    from usv_formation.policies.checkpoints import (FollowerActorNet, GPPOLeaderController, shipped_follower_model,
-                                              shipped_model)
+    from usv_formation.policies import LeaderContext
+    from usv_formation.policies.checkpoints import FollowerActorNet, shipped_follower_model, shipped_model
+    from usv_formation.policies.engine import EngineLeader
+    from usv_formation.policies.leaders import GPPOPolicy
 
     torch.set_num_threads(1)
     task = FormationTask("panama", 1, seed=0, auto_reset=False, disturbance=disturbance)
     w = task.world
-    task.leader = GPPOLeaderController(shipped_model("gppo_leader.pt"), w)
+    task.leader = EngineLeader(GPPOPolicy(LeaderContext.from_world(w), 1, model=shipped_model("gppo_leader.pt")), w)
     obs = task.reset(seeds=np.array([0]))
     act = FollowerActorNet(shipped_follower_model(3), 1, 3)
     traj = Trajectory(w.scenario)

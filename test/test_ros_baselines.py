@@ -24,26 +24,31 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
 
 from conftest import wait_for  # noqa: E402
-from usv_formation.core.apf import APFLeader  # noqa: E402
 from usv_formation.core.guidance import LOSLeader, SteeringParams  # noqa: E402
-from usv_formation.core.dwa import DWALeader, DWAParams, dwa_command  # noqa: E402
 from usv_formation.core.fapf import FAPFFollowers, FAPFParams  # noqa: E402
 from usv_formation.core.params import ParameterError  # noqa: E402
 from usv_formation.core.scenario import parse_scenario  # noqa: E402
+from usv_formation.core.senses import leader_senses  # noqa: E402
 from usv_formation.core.tasks import LeaderTask  # noqa: E402
 from usv_formation.core.vessel import VesselParams  # noqa: E402
 from usv_formation.core.world import FormationParams, World  # noqa: E402
 from usv_formation.ros import convert  # noqa: E402
 from usv_formation.ros.follower_node import (  # noqa: E402
     FOLLOWER_POLICIES, FollowerObservation, fapf_from_senses, make_follower_policy)
-from usv_formation.ros.leader_node import (  # noqa: E402
-    CMD_QOS, LATCHED_QOS, LEADER_POLICIES, OBS_QOS, LeaderObservation, make_leader_policy)
+from usv_formation.policies import LEADER_POLICIES, LeaderContext  # noqa: E402
+from usv_formation.policies.apf import APFPolicy  # noqa: E402
+from usv_formation.policies.dwa import DWAParams, DWAPolicy, dwa_command  # noqa: E402
+from usv_formation.policies.engine import EngineLeader  # noqa: E402
+from usv_formation.ros.leader_node import make_leader_policy  # noqa: E402
+from usv_formation.ros.node_common import CMD_QOS, LATCHED_QOS, OBS_QOS  # noqa: E402
+from usv_formation.ros.senses import leader_senses_from_msgs  # noqa: E402
 
 DOMAIN = 72
 PROCESS_ENV = {"NUMBA_NUM_THREADS": "1"}
 BEAMS = np.arange(convert.N_BEAMS) * convert.ANGLE_INCREMENT  # the node's angles, from the LaserScan layout
 FP = FormationParams.from_file()
 STEER = SteeringParams.from_params(FP, VesselParams.from_file())
+LEADER_CTX = LeaderContext(FP, VesselParams.from_file(), 0.5)  # a leader_node's context without a scenario
 
 # an obstacle course: static discs on and beside the way, so that the lidar sees them for most steps
 COURSE = {"name": "baseline_course", "kind": "scripted", "duration": 90.0,
@@ -57,19 +62,18 @@ def test_registries_hold_the_baselines():
     assert {"fapf", "forca"} <= set(FOLLOWER_POLICIES.names())
 
 
-@pytest.mark.parametrize("name, engine_cls", [("apf", APFLeader), ("dwa", DWALeader)])
+@pytest.mark.parametrize("name, engine_cls", [("apf", APFPolicy), ("dwa", DWAPolicy)])
 def test_leader_node_policy_equals_the_engine(name, engine_cls):
     task = LeaderTask(parse_scenario(COURSE), 1, auto_reset=False)
     w = task.world
-    eng = engine_cls(w)
-    pol = make_leader_policy(name, steering=SteeringParams.from_world(w), scenario=w.scenario,
-                             cruise_speed=w.scenario.cruise_speed, goal_radius=w.scenario.goal_radius)
+    eng = EngineLeader(engine_cls(LeaderContext.from_world(w)), w)
+    pol = make_leader_policy(name, LeaderContext.from_world(w), cruise_speed=w.scenario.cruise_speed,
+                             goal_radius=w.scenario.goal_radius)
     seen = 0
     for _ in range(180):
-        obs = LeaderObservation(0.0, w.vessels.eta[0, 0].copy(), w.vessels.nu[0, 0].copy(), w.obs["leader_scan"][0],
-                                w.goal[0].copy())
+        obs = leader_senses(w)  # (from messages: test_policy_parity.py)
         seen += bool((obs.ranges < 60.0).any())
-        got = pol.act(obs)
+        got = tuple(pol.act(obs)[0])
         a = eng(w)
         assert got == (a[0, 0], a[0, 1])
         o, r, term, trunc, info = task.step(a)
@@ -105,11 +109,11 @@ def test_baseline_policies_refuse_a_bad_parameter_file(tmp_path):
     bad = tmp_path / "b.yaml"
     bad.write_text("/**:\n  ros__parameters:\n    apf: {attraction_gain: -1.0}\n")
     with pytest.raises(ParameterError, match=r"baseline_params.*missing parameter 'apf.repulsion_gain'"):
-        make_leader_policy("apf", steering=STEER, params_file=str(bad))
+        make_leader_policy("apf", LEADER_CTX, baseline_params=str(bad))
     with pytest.raises(ParameterError, match=r"baseline_params.*missing parameter section 'dwa'"):
-        make_leader_policy("dwa", steering=STEER, params_file=str(bad))
+        make_leader_policy("dwa", LEADER_CTX, baseline_params=str(bad))
     with pytest.raises(ParameterError, match=r"control_period"):
-        make_leader_policy("dwa", steering=STEER, control_period=0.0)
+        make_leader_policy("dwa", LeaderContext(FP, VesselParams.from_file(), 0.0))
 
 
 # ----------------------------------------------------------------------- nodes over DDS
@@ -154,7 +158,7 @@ def test_dwa_leader_node_answers_with_the_core_command(processes, probe):
     p_scan.publish(scan)
     cmd = wait_for(lambda: _cmd_for(box, 2.0), 15.0, what="leader/cmd stamped 2.0 s")
     rudder, speed = convert.parse_cmd(cmd)
-    o = LeaderObservation.from_msgs(_wire(convert.odom_msg(st, "leader", eta, nu)), _wire(scan), goal)
+    o = leader_senses_from_msgs(_wire(convert.odom_msg(st, "leader", eta, nu)), _wire(scan), goal, None)
     ref_r, ref_s, plan = dwa_command(o.eta, o.nu, o.ranges, o.goal, 4.0, 10.0, DWAParams.from_file(), STEER, 0.5,
                                      o.range_max)
     assert plan["yaw_rate"][0] != 0.0  # not the straight arc into the wall

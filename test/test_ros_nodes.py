@@ -39,9 +39,11 @@ from usv_formation.ros import convert  # noqa: E402
 from usv_formation.ros.bag_reader import (  # noqa: E402
     message_to_dict, read_bag, read_bag_mcap, trajectory_from_bag)
 from usv_formation.ros.follower_node import forca_from_senses, follower_offset  # noqa: E402
-from usv_formation.ros.leader_node import (  # noqa: E402
-    CMD_QOS, LATCHED_QOS, LEADER_POLICIES, OBS_QOS, EpisodeTracker, LeaderObservation, ObservationMatcher,
-    make_leader_policy)
+from usv_formation.core.senses import leader_senses  # noqa: E402
+from usv_formation.policies import LeaderContext  # noqa: E402
+from usv_formation.ros.leader_node import make_leader_policy  # noqa: E402
+from usv_formation.ros.node_common import (  # noqa: E402
+    CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeTracker, ObservationMatcher)
 
 DOMAIN = 61 + os.getpid() % 20  # this module's own range (61..80)
 BEAMS = np.arange(convert.N_BEAMS) * convert.ANGLE_INCREMENT
@@ -89,12 +91,10 @@ def test_los_policy_equals_engine_los_leader():
     task = LeaderTask(sc, 1, auto_reset=False)
     w = task.world
     eng = LOSLeader(w)
-    pol = make_leader_policy("los", steering=SteeringParams.from_world(w), scenario=w.scenario,
-                             cruise_speed=w.scenario.cruise_speed, goal_radius=w.scenario.goal_radius)
+    pol = make_leader_policy("los", LeaderContext.from_world(w), cruise_speed=w.scenario.cruise_speed,
+                             goal_radius=w.scenario.goal_radius)
     for _ in range(120):
-        obs = LeaderObservation(0.0, w.vessels.eta[0, 0].copy(), w.vessels.nu[0, 0].copy(), w.obs["leader_scan"][0],
-                                w.goal[0].copy())
-        got = pol.act(obs)
+        got = tuple(pol.act(leader_senses(w))[0])  # (from messages: test_policy_parity.py)
         a = eng(w)
         assert got == (a[0, 0], a[0, 1])
         task.step(a)
@@ -191,7 +191,7 @@ def test_episode_tracker_sees_new_episodes_and_rewinds():
 
 def test_unknown_policy_names_the_allowed_ones():
     with pytest.raises(ParameterError, match=r"parameter 'policy'.*allowed: \[.*'gppo', 'los'.*\]"):
-        LEADER_POLICIES.make("gppo_typo")
+        make_leader_policy("gppo_typo", None)
 
 
 # ----------------------------------------------------------------------- nodes over DDS

@@ -30,11 +30,16 @@ from usv_formation.core.scenario import load_scenario  # noqa: E402
 from usv_formation.core.tasks import FormationTask, LeaderTask  # noqa: E402
 from usv_formation.core.vessel import VesselParams  # noqa: E402
 from usv_formation.core.world import FormationParams, World  # noqa: E402
-from usv_formation.policies.checkpoints import GPPOLeaderController, shipped_follower_model, shipped_model  # noqa: E402
+from usv_formation.core.senses import LeaderSenses  # noqa: E402
+from usv_formation.policies import LEADER_POLICIES, LeaderContext  # noqa: E402
+from usv_formation.policies.checkpoints import shipped_follower_model, shipped_model  # noqa: E402
+from usv_formation.policies.engine import EngineLeader  # noqa: E402
+from usv_formation.policies.leaders import GPPOPolicy  # noqa: E402
 from usv_formation.ros import convert as cv  # noqa: E402
 from usv_formation.ros.bag_reader import read_bag_raw  # noqa: E402
 from usv_formation.ros.follower_node import FOLLOWER_POLICIES, FollowerObservation, follower_offset  # noqa: E402
-from usv_formation.ros.leader_node import LEADER_POLICIES, LeaderObservation  # noqa: E402
+from usv_formation.ros.leader_node import make_leader_policy  # noqa: E402
+from usv_formation.ros.senses import leader_senses_from_msgs  # noqa: E402
 from usv_formation.ros.observations import (  # noqa: E402
     RUDDER_NORM, follower_observation_from_msgs, leader_observation_from_msgs)
 
@@ -45,6 +50,7 @@ LEADER_MODEL = shipped_model("gppo_leader.pt")
 VP = VesselParams.from_file()
 FP = FormationParams.from_file()
 EMERGENCY = load_reward_params()[1].emergency_distance
+LEADER_CTX = LeaderContext(FP, VP, 0.5)  # a leader_node's context without a scenario
 # the engine's features against the ones from messages: float32 rounding (a LaserScan carries
 # float32 ranges), i.e. a float32 ulp or two
 F32 = dict(rtol=2.5e-7, atol=1.2e-7)
@@ -170,19 +176,20 @@ def test_policy_registries_list_the_learned_policies():
 
 
 def test_gppo_node_policy_drives_like_the_in_process_controller():
-    """The node's policy, fed from messages, against GPPOLeaderController on the world itself,
+    """The node's policy, fed from messages, against the in-process leader on the world itself,
     for a whole triangle_static episode: to the goal, then the hold."""
     sc = load_scenario("triangle_static")
     w_ref, w_ros = World(sc, 1, seed=0), World(sc, 1, seed=0)
-    ctrl = GPPOLeaderController(LEADER_MODEL, w_ref)
-    pol = LEADER_POLICIES.make("gppo", cruise_speed=sc.cruise_speed, goal_radius=sc.goal_radius, vessel_params=VP)
+    ctrl = GPPOPolicy(LeaderContext.from_world(w_ref), 1, model=str(LEADER_MODEL))
+    drive = EngineLeader(ctrl, w_ref)  # the formation task's leader in-process
+    pol = make_leader_policy("gppo", LEADER_CTX, cruise_speed=sc.cruise_speed, goal_radius=sc.goal_radius)
     still = np.zeros((1, 3))
     cmds = []
     for k in range(240):
         odom, scan = _msgs(w_ros, 0, 0, k)
         js = cv.joint_state_msg(odom.header.stamp, "leader", w_ros.vessels.rudder[0, 0])
-        got = pol.act(LeaderObservation.from_msgs(odom, scan, w_ros.goal[0], js))
-        want = ctrl(w_ref)[0]
+        got = pol.act(leader_senses_from_msgs(odom, scan, w_ros.goal[0], js))[0]
+        want = drive(w_ref)[0]
         np.testing.assert_allclose(got, want, atol=1e-5, err_msg=f"command at step {k}")
         cmds.append(got)
         w_ref.step(np.c_[want[None, :1], still], np.c_[want[None, 1:], still])
@@ -201,16 +208,17 @@ def test_gppo_node_policy_drives_like_the_in_process_controller():
 def test_gppo_node_policy_needs_the_rudder_and_refuses_bad_parameters(tmp_path):
     from usv_formation.core.params import ParameterError
 
-    pol = LEADER_POLICIES.make("gppo", vessel_params=VP)
-    obs = LeaderObservation(0.0, np.zeros(3), np.zeros(3), np.full(24, 60.0), np.array([100.0, 0.0]))
+    pol = make_leader_policy("gppo", LEADER_CTX)
+    obs = LeaderSenses(np.zeros(1), np.zeros((1, 3)), np.zeros((1, 3)), np.full(1, math.nan), np.full((1, 24), 60.0),
+                       np.array([[100.0, 0.0]]))  # no joint_states: the rudder angle is NaN
     with pytest.raises(ValueError, match="joint_states"):
         pol.act(obs)
     with pytest.raises(ParameterError, match=r"parameter 'model'.*no_such\.pt.*does not exist"):
-        LEADER_POLICIES.make("gppo", model=str(tmp_path / "no_such.pt"))
+        make_leader_policy("gppo", LEADER_CTX, model=str(tmp_path / "no_such.pt"))
     with pytest.raises(ParameterError, match="parameter 'speed_limit'"):
-        LEADER_POLICIES.make("gppo", speed_limit=7.0)
+        make_leader_policy("gppo", LEADER_CTX, speed_limit=7.0)
     with pytest.raises(ParameterError, match="parameter 'speed_limit'"):
-        LEADER_POLICIES.make("gppo", speed_limit=-1.0)
+        make_leader_policy("gppo", LEADER_CTX, speed_limit=-1.0)
 
 
 def test_gppo_leader_with_cruise_speed_zero_keeps_still_in_the_node_and_in_process():
@@ -218,12 +226,12 @@ def test_gppo_leader_with_cruise_speed_zero_keeps_still_in_the_node_and_in_proce
     sc = load_scenario("hexagon")
     assert sc.cruise_speed == 0.0
     w = World(sc, 1, seed=0)
-    ctrl = GPPOLeaderController(LEADER_MODEL, w)
-    pol = LEADER_POLICIES.make("gppo", cruise_speed=sc.cruise_speed, goal_radius=sc.goal_radius, vessel_params=VP)
+    ctrl = EngineLeader(GPPOPolicy(LeaderContext.from_world(w), 1, model=str(LEADER_MODEL)), w)
+    pol = make_leader_policy("gppo", LEADER_CTX, cruise_speed=sc.cruise_speed, goal_radius=sc.goal_radius)
     for k in range(5):
         odom, scan = _msgs(w, 0, 0, k)
         js = cv.joint_state_msg(odom.header.stamp, "leader", w.vessels.rudder[0, 0])
-        assert pol.act(LeaderObservation.from_msgs(odom, scan, w.goal[0], js)) == (0.0, 0.0)
+        assert tuple(pol.act(leader_senses_from_msgs(odom, scan, w.goal[0], js))[0]) == (0.0, 0.0)
         np.testing.assert_array_equal(ctrl(w), [[0.0, 0.0]])
 
 
@@ -313,7 +321,7 @@ def test_gppo_leader_and_mha_mappo_followers_over_ros(processes, tmp_path, follo
     policy:=mha_mappo, over two episodes.
 
     - The leader's recorded trajectory equals an in-process engine run of the same scenario and
-      seeds with GPPOLeaderController driving the leader: the virtual leader's lidar and
+      seeds with the G-PPO leader policy driving the leader: the virtual leader's lidar and
       collision check see obstacles and target ships only, never the followers, and every
       vessel's dynamics are its own, so the followers cannot move its path (core/world.py).
     - Each follower answered every observation (no misses), and its commands are what its
@@ -368,7 +376,7 @@ def test_gppo_leader_and_mha_mappo_followers_over_ros(processes, tmp_path, follo
     for ep in episodes:
         ks = [s for s in stamps if episode_of[s] == ep]
         w = World(sc, 1, seed=seed + ep - 1)
-        ctrl = GPPOLeaderController(LEADER_MODEL, w)
+        ctrl = EngineLeader(GPPOPolicy(LeaderContext.from_world(w), 1, model=str(LEADER_MODEL)), w)
         for j, s in enumerate(ks):
             eta, nu = cv.odom_to_state(run["/leader/odom"][s])
             np.testing.assert_allclose(eta[:2], w.vessels.eta[0, 0, :2], atol=1e-5, err_msg=f"episode {ep} step {j}")
@@ -422,7 +430,7 @@ def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):
     from sensor_msgs.msg import JointState, LaserScan
     from std_msgs.msg import String
 
-    from usv_formation.ros.leader_node import CMD_QOS, LATCHED_QOS, OBS_QOS
+    from usv_formation.ros.node_common import CMD_QOS, LATCHED_QOS, OBS_QOS
 
     proc = processes.start("leader", "usv_formation.ros.leader_node", *_args(policy="gppo", scenario="triangle_static"))
     pubs = {"odom": probe.create_publisher(Odometry, "leader/odom", OBS_QOS),
@@ -439,7 +447,7 @@ def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):
 
     wait_for(matched, 120.0, what="leader_node policy:=gppo to discover the probe")
     w = World(load_scenario("triangle_static"), 1, seed=0)
-    ref = LEADER_POLICIES.make("gppo", cruise_speed=4.0, goal_radius=5.0, vessel_params=VP)
+    ref = make_leader_policy("gppo", LEADER_CTX, cruise_speed=4.0, goal_radius=5.0)
     orders = [["joint_states", "goal", "status", "scan", "odom"], ["odom", "status", "scan", "goal", "joint_states"],
               ["joint_states", "odom", "status", "scan", "goal"], ["goal", "joint_states", "odom", "scan", "status"]]
     for k, order in enumerate(orders):
@@ -448,7 +456,7 @@ def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):
         msgs = {"odom": odom, "scan": scan, "joint_states": cv.joint_state_msg(st, "leader", w.vessels.rudder[0, 0]),
                 "goal": cv.goal_msg(st, w.goal[0]),
                 "status": String(data=json.dumps({"stamp_ns": cv.ns_from_stamp(st), "episode": 1}))}
-        want = ref.act(LeaderObservation.from_msgs(odom, scan, w.goal[0], msgs["joint_states"]))
+        want = ref.act(leader_senses_from_msgs(odom, scan, w.goal[0], msgs["joint_states"]))[0]
         for name in order[:-1]:
             pubs[name].publish(msgs[name])
         time.sleep(0.5)

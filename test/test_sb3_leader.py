@@ -145,36 +145,43 @@ def test_node_policy_gives_the_engine_side_command(name):
     slow-down does not apply), with the node's speed range set to the task's full one."""
     pytest.importorskip("rclpy")
     from usv_formation.core.vessel import VesselParams
+    from usv_formation.core.world import FormationParams
+    from usv_formation.policies import LeaderContext
     from usv_formation.ros import convert as cv
-    from usv_formation.ros.leader_node import LEADER_POLICIES, LeaderObservation
+    from usv_formation.ros.leader_node import make_leader_policy
+    from usv_formation.ros.senses import leader_senses_from_msgs
 
     vp = VesselParams.from_file()
+    ctx = LeaderContext(FormationParams.from_file(), vp, 0.5)
     task = LeaderTask("random_arena", 1, seed=0, auto_reset=False, overrides={"n_dynamic_obstacles": 2})
     obs = task.reset(seeds=np.array([11]))
     ref = SB3LeaderNet(shipped_model(f"{name}_leader.zip"), 1)
-    pol = LEADER_POLICIES.make(name, speed_limit=task.speed_limit, goal_radius=task.world.scenario.goal_radius,
-                               vessel_params=vp)
+    pol = make_leader_policy(name, ctx, speed_limit=task.speed_limit, goal_radius=task.world.scenario.goal_radius)
     w = task.world
     for k in range(50):
         st = cv.stamp_from_ns(k * 500_000_000)
         odom = cv.odom_msg(st, "leader", w.vessels.eta[0, 0], w.vessels.nu[0, 0])
         scan = cv.scan_msg(st, "leader", w.obs["leader_scan"][0])
         js = cv.joint_state_msg(st, "leader", w.vessels.rudder[0, 0])
-        got = pol.act(LeaderObservation.from_msgs(odom, scan, w.goal[0], js))
+        got = pol.act(leader_senses_from_msgs(odom, scan, w.goal[0], js))[0]
         want = ref(task, obs)
         np.testing.assert_allclose(got, want[0], atol=1e-4, err_msg=f"command at step {k}")
         obs, _, term, trunc, _ = task.step(want)
         if term[0] or trunc[0]:
             break
     # by default the node caps the speed at cruise_speed, as the gppo node policy does
-    capped = LEADER_POLICIES.make(name, cruise_speed=3.0, vessel_params=vp)
+    capped = make_leader_policy(name, ctx, cruise_speed=3.0)
     assert capped.speed_limit == 3.0
 
 
 def test_node_policy_refuses_a_missing_model(tmp_path):
     pytest.importorskip("rclpy")
     from usv_formation.core.params import ParameterError
-    from usv_formation.ros.leader_node import LEADER_POLICIES
+    from usv_formation.core.vessel import VesselParams
+    from usv_formation.core.world import FormationParams
+    from usv_formation.policies import LeaderContext
+    from usv_formation.ros.leader_node import make_leader_policy
 
+    ctx = LeaderContext(FormationParams.from_file(), VesselParams.from_file(), 0.5)
     with pytest.raises(ParameterError, match=r"parameter 'model': SAC leader model file .*no_such\.zip.*does not exist"):
-        LEADER_POLICIES.make("sac", model=str(tmp_path / "no_such.zip"))
+        make_leader_policy("sac", ctx, model=str(tmp_path / "no_such.zip"))

@@ -11,42 +11,43 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.guidance import LOSLeader
-from ..core.gym_env import unit_to_command
-from ..core.tasks import LEADER_OBS, LeaderTask
-from ..policies.checkpoints import GPPOLeaderNet  # noqa: F401  (re-exported: it used to live here)
+from ..core.senses import leader_senses
+from ..core.tasks import LeaderTask
 
+LEADER_EVAL_POLICIES = ("gppo", "los", "apf", "dwa", "sac", "ddpg")
 SB3_LEADER_POLICIES = ("sac", "ddpg")  # stable-baselines3 baselines (usv_formation.learn.sb3_leader)
 
 
 def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 10, episodes: int = 500,
                     seed: int = 10_000, scenario: str = "random_arena", baseline_params=None) -> dict:
-    """Run ``episodes`` episodes of ``policy`` ('gppo' with ``model``, or 'los', 'apf', 'dwa').
+    """Run ``episodes`` episodes of ``policy`` ('gppo' with ``model``, 'sac' / 'ddpg' with ``model``
+    or the shipped one, or 'los', 'apf', 'dwa').
 
-    ``baseline_params``: an ``APFParams`` / ``DWAParams`` for 'apf' / 'dwa' (default: the
-    shipped ``params/baselines.yaml``; the tuning script passes its grid points)."""
+    The leader policy is the one the nodes run (:mod:`usv_formation.policies.leaders`), on the
+    senses a node receives; a learned one in the leader task's configuration
+    (:meth:`~usv_formation.policies.leaders.LearnedLeaderPolicy.for_leader_task`: the network's
+    raw commands, up to 5 m/s, no slow-down or hold). ``baseline_params``: an ``APFParams`` /
+    ``DWAParams`` for 'apf' / 'dwa' (default: the shipped ``params/baselines.yaml``; the tuning
+    script passes its grid points)."""
+    from ..policies import LEADER_POLICIES, LeaderContext
+    from ..policies.leaders import LearnedLeaderPolicy
+
+    if policy not in LEADER_EVAL_POLICIES:
+        raise ValueError(f"policy {policy!r} is unknown; allowed: {list(LEADER_EVAL_POLICIES)}")
+    if policy == "gppo" and not model:
+        raise ValueError("policy 'gppo' needs --model PATH (a .pt with its .json sidecar)")
     task = LeaderTask(scenario, episodes, seed=seed, auto_reset=False, overrides={"n_dynamic_obstacles": obstacles})
-    obs = task.reset(seeds=seed + np.arange(episodes))
-    if policy == "gppo":
-        if not model:
-            raise ValueError("policy 'gppo' needs --model PATH (a .pt with its .json sidecar)")
-        act = GPPOLeaderNet(model, episodes)
-    elif policy == "los":
-        los = LOSLeader(task.world)
-        act = lambda task, obs: los()  # noqa: E731
-    elif policy in ("apf", "dwa"):
-        from ..core.apf import APFLeader
-        from ..core.dwa import DWALeader
+    task.reset(seeds=seed + np.arange(episodes))
+    cls = LEADER_POLICIES.get(policy)
+    ctx = LeaderContext.from_world(task.world)
+    if issubclass(cls, LearnedLeaderPolicy):
+        if model is None:  # SAC / DDPG: the shipped model
+            from ..policies.checkpoints import shipped_model
 
-        classical = (APFLeader if policy == "apf" else DWALeader)(task.world, baseline_params)
-        act = lambda task, obs: classical()  # noqa: E731
-    elif policy in SB3_LEADER_POLICIES:  # SAC / DDPG (stable-baselines3); default: the shipped model
-        from ..policies.checkpoints import SB3LeaderNet, shipped_model
-
-        model = str(model or shipped_model(f"{policy}_leader.zip"))
-        act = SB3LeaderNet(model, episodes)
+            model = str(shipped_model(cls.model_file))
+        lead = cls.for_leader_task(ctx, episodes, model=model)
     else:
-        raise ValueError(f"policy {policy!r} is unknown; allowed: ['gppo', 'los', 'apf', 'dwa', 'sac', 'ddpg']")
+        lead = cls(ctx, episodes, **({} if baseline_params is None else {"params": baseline_params}))
     done = np.zeros(episodes, dtype=bool)
     success = np.zeros(episodes, dtype=bool)
     collision = np.zeros(episodes, dtype=bool)
@@ -54,7 +55,7 @@ def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 1
     t_end = np.full(episodes, np.nan)
     max_steps = int(np.ceil(task.world.scenario.duration / task.world.dt)) + 1
     for _ in range(max_steps):
-        obs, rew, term, trunc, info = task.step(act(task, obs))
+        _, rew, term, trunc, info = task.step(lead.act(leader_senses(task.world)))
         live = ~done
         ret[live] += rew[live]
         new = (term | trunc) & live

@@ -28,7 +28,6 @@ from ..core.gym_env import unit_to_command
 from ..core.rewards import load_reward_params
 from ..core.tasks import FOLLOWER_OBS, FormationTask
 from ..policies.networks import GaussianGRUActor, make_critic
-from ..policies.checkpoints import GPPOLeaderController, shipped_model
 from .ppo_losses import clipped_surrogate, clipped_value_loss, gae
 from .training import (PPOConfig, load_training_state, recent_episodes, save_training_state, sequence_chunks,
                        train_loop)
@@ -77,8 +76,13 @@ def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True) ->
     fp = replace(fp, **cfg.reward_overrides)
     task = FormationTask(cfg.scenario, n_envs, seed=seed, reward_params=fp, auto_reset=auto_reset,
                          overrides=formation_overrides(cfg))
-    if cfg.leader == "gppo":
-        task.leader = GPPOLeaderController(cfg.leader_model or shipped_model("gppo_leader.pt"), task.world)
+    if cfg.leader == "gppo":  # the trained leader driving the virtual leader (policies.leaders: speed, slow-down, hold)
+        from ..policies import LeaderContext
+        from ..policies.engine import EngineLeader
+        from ..policies.leaders import GPPOPolicy
+
+        w = task.world
+        task.leader = EngineLeader(GPPOPolicy(LeaderContext.from_world(w), w.n_envs, model=cfg.leader_model or ""), w)
     return task
 
 

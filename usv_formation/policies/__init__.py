@@ -5,5 +5,6 @@ interface. Importing this package registers every policy in :mod:`.registry`.
 """
 
 from . import forca  # noqa: F401  (registers)
+from . import leaders  # noqa: F401  (registers los, apf, dwa, gppo, sac, ddpg)
 from .base import FollowerContext, FollowerPolicy, LeaderContext, LeaderPolicy  # noqa: F401
 from .registry import FOLLOWER_POLICIES, LEADER_POLICIES  # noqa: F401

@@ -2,9 +2,8 @@
 deterministically (the Gaussian's mean), batched, with their GRU memory carried between
 steps and cleared where an episode starts.
 
-- ``GPPOLeaderNet``: the leader on the leader task's observations.
-- ``GPPOLeaderController``: the same network driving the virtual leader of a formation task
-  (it builds the leader's 31 features from the world itself).
+- ``GPPOLeaderNet``: the leader on the leader task's observations (the leader policy
+  ``gppo`` of :mod:`usv_formation.policies.leaders` drives it, in the engine and in the node).
 - ``FollowerActorNet``: the followers' shared MAPPO / MHA-MAPPO actor on (E, N, 36) observations.
 - ``SB3LeaderNet``: a SAC / DDPG leader (stable-baselines3 zip) on the leader task's observations.
 """
@@ -18,8 +17,7 @@ import numpy as np
 import torch
 
 from ..core.gym_env import unit_to_command
-from ..core.route import RouteTracker, scenario_route
-from ..core.tasks import FOLLOWER_OBS, LEADER_OBS, leader_observation
+from ..core.observations import FOLLOWER_OBS, LEADER_OBS
 from .networks import GaussianGRUActor, GRUActorCritic
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
@@ -71,60 +69,6 @@ class GPPOLeaderNet:
 
     def __call__(self, task, obs: np.ndarray) -> np.ndarray:
         return unit_to_command(self.act_unit(obs), task.rudder_limit, task.speed_limit)
-
-
-class GPPOLeaderController(GPPOLeaderNet):
-    """The trained leader as a formation task's ``leader_controller``: ``controller(world)``.
-
-    Its speed range is scaled to [0, ``speed_limit``], by default the scenario's leader
-    ``cruise_speed`` (4 m/s): a virtual leader at the followers' own top speed (5 m/s) leaves
-    them nothing to catch up with (measured: F-ORCA followers 27 m behind on average, no
-    success), while the leader alone keeps its success rate at 4 m/s (93.0% vs 93.3% on 300
-    arenas with 10 obstacles).
-
-    Near the goal it slows down as the LOS leader does (speed at most cruise_speed x
-    distance / ``slow_down_distance``), and once within its goal radius it holds there
-    (rudder 0, speed 0): the policy was trained on episodes that end at the goal and would
-    otherwise circle it, dragging the formation around, and a leader braking from 4 m/s to 0
-    at the goal makes the followers overshoot their places (measured with F-ORCA followers).
-
-    A scenario with a waypoint path (Panama) is followed by pure pursuit: the goal the policy
-    observes is the path point ``route_lookahead`` metres ahead (:mod:`usv_formation.core.route`);
-    slowing down and holding still refer to the true goal."""
-
-    def __init__(self, path: str | Path, world, speed_limit: float | None = None, slow_down_distance: float = 30.0,
-                 route_lookahead: float = 150.0):
-        super().__init__(path, world.n_envs)
-        self.world = world
-        self.goal_scale = float(self.meta.get("goal_scale", 250.0))
-        self.speed_limit = float(world.scenario.cruise_speed if speed_limit is None else speed_limit)
-        # 0 is allowed: a leader that keeps still (Fig. 10's hexagon forms around a stationary leader)
-        if not 0.0 <= self.speed_limit <= world.max_speed:
-            raise ValueError(f"leader speed_limit = {self.speed_limit!r} m/s is outside [0, {world.max_speed}] m/s")
-        self.arrived = np.zeros(world.n_envs, dtype=bool)
-        self.slow_down_distance = float(slow_down_distance)
-        route = scenario_route(world.scenario)
-        self.route = None if route is None else RouteTracker(route, world.n_envs, route_lookahead)
-
-    def reset(self, env_mask=None) -> None:
-        super().reset(env_mask)
-        self.arrived[slice(None) if env_mask is None else np.asarray(env_mask, dtype=bool)] = False
-        if self.route is not None:
-            self.route.reset(env_mask)
-
-    def __call__(self, world=None) -> np.ndarray:
-        w = world or self.world
-        self.arrived |= w.obs["leader_goal_distance"] < w.scenario.goal_radius
-        target = None if self.route is None else self.route.target(w.vessels.eta[:, 0, :2])
-        cmd = unit_to_command(self.act_unit(leader_observation(w, self.goal_scale, target)), w.vp.action_rudder_max,
-                              self.speed_limit)
-        if self.slow_down_distance > 0:
-            near = self.speed_limit * np.clip(w.obs["leader_goal_distance"] / self.slow_down_distance, 0.0, 1.0)
-            cmd[:, 1] = np.minimum(cmd[:, 1], near)
-        cmd[self.arrived] = 0.0
-        if self.speed_limit == 0.0:
-            cmd[:] = 0.0
-        return cmd
 
 
 class SB3LeaderNet:

@@ -41,8 +41,8 @@ against the model).
 What it knows: like the learned leader, only its own pose and velocity, its lidar and the goal.
 
 :func:`dwa_plan` and :func:`dwa_command` are the pure law, batched over any number of
-vessels (environments); ``leader_node``'s ``dwa`` policy calls them on its own messages, and
-:class:`DWALeader` is the batched wrapper that reads a :class:`~usv_formation.core.world.World`.
+vessels (environments); :class:`DWAPolicy`, the leader policy ``dwa``, runs them on the leader's
+senses, batched in the engine and for one vessel in ``leader_node policy:=dwa``.
 """
 
 from __future__ import annotations
@@ -54,13 +54,15 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from .apf import load_baseline_section
-from .guidance import SteeringParams, wrap_angle
-from .lidar import beam_angles
-from .params import ParameterError, check_range, get_float, get_int
-from .world import World
+from ..core.guidance import SteeringParams, wrap_angle
+from ..core.lidar import beam_angles
+from ..core.params import ParameterError, check_range, get_float, get_int
+from ..core.senses import BEAM_ANGLES, LeaderSenses
+from .apf import BASELINE_PARAMS_OPTION, goal_defaults, load_baseline_params, load_baseline_section
+from .base import LeaderContext, LeaderPolicy
+from .registry import register_leader_policy
 
-__all__ = ["DWAParams", "dynamic_window", "dwa_plan", "dwa_command", "DWALeader"]
+__all__ = ["DWAParams", "dynamic_window", "dwa_plan", "dwa_command", "DWAPolicy"]
 
 # m/s: the speed in the rudder's steady-turn relation is at least this (the rudder bites above it)
 _RUDDER_SPEED_FLOOR = 0.5
@@ -248,21 +250,34 @@ def dwa_command(eta, nu, ranges, goal_xy, cruise_speed: float, goal_radius: floa
     return np.where(at_goal, 0.0, rudder), np.where(at_goal, 0.0, speed), plan
 
 
-class DWALeader:
-    """The DWA law for the virtual leader of every environment of a world: ``leader(world) -> (E, 2)``."""
+@register_leader_policy("dwa")
+class DWAPolicy(LeaderPolicy):
+    """The DWA law on the leader's senses (own odometry, lidar, goal), batched. Memoryless: each
+    decision depends only on the current senses (``last_plan`` keeps the latest for inspection).
 
-    def __init__(self, world: World, params: DWAParams | None = None):
-        self.world = world
-        self.params = params or DWAParams.from_file()
-        self.steering = SteeringParams.from_world(world)
+    Steers for the sensed goal (no waypoint path). Options: ``params`` (a :class:`DWAParams`) or
+    ``baseline_params`` (a file, section ``dwa``); ``cruise_speed`` and ``goal_radius`` (NaN: the
+    scenario's). The dynamic window spans the context's ``time_step``, the control period (a
+    node's parameter ``control_period``)."""
+
+    options = {"baseline_params": BASELINE_PARAMS_OPTION}
+
+    def __init__(self, ctx: LeaderContext, n_envs: int = 1, *, params: DWAParams | None = None,
+                 baseline_params: str = "", cruise_speed: float = math.nan, goal_radius: float = math.nan,
+                 **_ignored):
+        self.params = load_baseline_params(DWAParams, params, baseline_params)
+        self.control_period = float(ctx.time_step)
+        if not (math.isfinite(self.control_period) and self.control_period > 0):
+            raise ParameterError(f"parameter 'control_period' must be a number > 0 s, got {ctx.time_step}")
+        self.steering = ctx.steering
+        self.cruise_speed, self.goal_radius = goal_defaults(ctx, cruise_speed, goal_radius)
+        if not (math.isfinite(self.cruise_speed) and self.cruise_speed > 0):
+            raise ParameterError(f"parameter 'cruise_speed' must be > 0 m/s for DWA, got {self.cruise_speed}")
         self.last_plan: dict | None = None
 
-    def reset(self, env_mask=None) -> None:
-        """Nothing to forget: each decision depends only on the current observation."""
-
-    def __call__(self, world: World | None = None) -> np.ndarray:
-        w = world or self.world
-        rudder, speed, self.last_plan = dwa_command(
-            w.vessels.eta[:, 0], w.vessels.nu[:, 0], w.obs["leader_scan"], w.goal, w.scenario.cruise_speed,
-            w.scenario.goal_radius, self.params, self.steering, w.dt)
+    def act(self, senses: LeaderSenses) -> np.ndarray:
+        s = senses
+        rudder, speed, self.last_plan = dwa_command(s.eta, s.nu, s.ranges, s.goal, self.cruise_speed, self.goal_radius,
+                                                    self.params, self.steering, self.control_period, s.range_max,
+                                                    BEAM_ANGLES)
         return np.stack([rudder, speed], axis=-1)

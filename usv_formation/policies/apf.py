@@ -30,25 +30,31 @@ lidar and the goal. Obstacles are points where beams hit them; moving obstacles 
 as static (a lidar return carries no velocity). So it is a purely reactive method, with the
 local minima ("zero potential points") the paper ascribes to it.
 
-:func:`apf_command` is the pure law (one vessel or any leading batch axes; the ROS
-``leader_node`` policy ``apf`` calls it on its own messages), :class:`APFLeader` the batched
-wrapper that reads a :class:`~usv_formation.core.world.World`. Parameters: section ``apf`` of
-``params/baselines.yaml`` (:class:`APFParams`).
+:func:`apf_command` is the pure law (one vessel or any leading batch axes), :class:`APFPolicy`
+the leader policy ``apf`` that runs it on the leader's senses, batched in the engine
+(``usv-formation evaluate --policy apf``) and for one vessel in ``leader_node policy:=apf``.
+Parameters: section ``apf`` of ``params/baselines.yaml`` (:class:`APFParams`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .guidance import SteeringParams, heading_rudder
-from .lidar import beam_angles
-from .params import get_float, get_section, load_ros_params, params_dir
-from .world import World
+from ..core.guidance import SteeringParams, heading_rudder
+from ..core.lidar import beam_angles
+from ..core.params import ParameterError, check_range, get_float, get_section, load_ros_params, params_dir
+from ..core.senses import BEAM_ANGLES, LeaderSenses
+from .base import LeaderContext, LeaderPolicy
+from .registry import register_leader_policy
 
-__all__ = ["APFParams", "apf_force", "apf_command", "APFLeader", "load_baseline_section"]
+__all__ = ["APFParams", "apf_force", "apf_command", "APFPolicy", "load_baseline_section", "load_baseline_params",
+           "BASELINE_PARAMS_OPTION", "goal_defaults"]
+
+BASELINE_PARAMS_OPTION = ("", str, "classical baselines' parameter file (default: shipped params/baselines.yaml)")
 
 
 def load_baseline_section(section: str, path: str | Path | None = None):
@@ -70,8 +76,6 @@ class APFParams:
     slow_down_distance: float = 30.0  # m
 
     def __post_init__(self):
-        from .params import check_range
-
         check_range("apf.attraction_gain", self.attraction_gain, 0.0, None, low_inclusive=False)
         check_range("apf.repulsion_gain", self.repulsion_gain, 0.0, None)
         check_range("apf.influence_distance", self.influence_distance, 0.0, None, low_inclusive=False)
@@ -133,19 +137,48 @@ def apf_command(eta, nu, ranges, goal_xy, cruise_speed, goal_radius, params: APF
     return np.where(at_goal, 0.0, rudder), np.where(at_goal, 0.0, np.minimum(speed, steering.max_speed))
 
 
-class APFLeader:
-    """The APF law for the virtual leader of every environment of a world: ``leader(world) -> (E, 2)``."""
+def load_baseline_params(cls, params=None, baseline_params: str = ""):
+    """``params`` (an :class:`APFParams`, ``DWAParams``, ...) or, without it, ``cls`` from the file
+    ``baseline_params`` (default the shipped ``params/baselines.yaml``); a bad file raises a
+    :class:`ParameterError` naming the option ``baseline_params``."""
+    if params is not None:
+        return params
+    try:
+        return cls.from_file(baseline_params or None)
+    except ParameterError as e:
+        raise ParameterError(f"parameter 'baseline_params': {e}") from None
 
-    def __init__(self, world: World, params: APFParams | None = None):
-        self.world = world
-        self.params = params or APFParams.from_file()
-        self.steering = SteeringParams.from_world(world)
 
-    def reset(self, env_mask=None) -> None:
-        """Nothing to forget: the law has no memory."""
+def goal_defaults(ctx: LeaderContext, cruise_speed: float | None, goal_radius: float | None) -> tuple[float, float]:
+    """Cruise speed and goal radius: the options, None or NaN meaning the scenario's (else 4 m/s, 10 m)."""
+    sc = ctx.scenario
 
-    def __call__(self, world: World | None = None) -> np.ndarray:
-        w = world or self.world
-        rudder, speed = apf_command(w.vessels.eta[:, 0], w.vessels.nu[:, 0], w.obs["leader_scan"], w.goal,
-                                    w.scenario.cruise_speed, w.scenario.goal_radius, self.params, self.steering)
+    def unset(v) -> bool:
+        return v is None or math.isnan(v)
+
+    cruise = float(sc.cruise_speed if sc is not None else 4.0) if unset(cruise_speed) else float(cruise_speed)
+    radius = float(sc.goal_radius if sc is not None else 10.0) if unset(goal_radius) else float(goal_radius)
+    return cruise, radius
+
+
+@register_leader_policy("apf")
+class APFPolicy(LeaderPolicy):
+    """The APF law on the leader's senses (own odometry, lidar, goal), batched. Memoryless.
+
+    Steers for the sensed goal (a scenario's waypoint path is not followed: the method's
+    attraction is to the goal). Options: ``params`` (an :class:`APFParams`) or ``baseline_params``
+    (a file, section ``apf``); ``cruise_speed`` and ``goal_radius`` (NaN: the scenario's)."""
+
+    options = {"baseline_params": BASELINE_PARAMS_OPTION}
+
+    def __init__(self, ctx: LeaderContext, n_envs: int = 1, *, params: APFParams | None = None,
+                 baseline_params: str = "", cruise_speed: float = math.nan, goal_radius: float = math.nan,
+                 **_ignored):
+        self.params = load_baseline_params(APFParams, params, baseline_params)
+        self.steering = ctx.steering
+        self.cruise_speed, self.goal_radius = goal_defaults(ctx, cruise_speed, goal_radius)
+
+    def act(self, senses: LeaderSenses) -> np.ndarray:
+        rudder, speed = apf_command(senses.eta, senses.nu, senses.ranges, senses.goal, self.cruise_speed,
+                                    self.goal_radius, self.params, self.steering, senses.range_max, BEAM_ANGLES)
         return np.stack([rudder, speed], axis=-1)

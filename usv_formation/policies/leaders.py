@@ -1,0 +1,255 @@
+"""The leader policies: each maps :class:`~usv_formation.core.senses.LeaderSenses` to ``(E, 2)``
+commands ``[rudder rad, speed m/s]``, batched over ``E`` vessels, memory reset per vessel.
+
+==========  ===================================================================================
+``los``     line-of-sight waypoint guidance (:class:`usv_formation.core.guidance.LOSGuidance`)
+``apf``     artificial potential field (:class:`usv_formation.policies.apf.APFPolicy`)
+``dwa``     dynamic window approach (:class:`usv_formation.policies.dwa.DWAPolicy`)
+``gppo``    the trained G-PPO leader (GRU actor; shipped ``models/gppo_leader.pt``)
+``sac``     the SAC leader (stable-baselines3; shipped ``models/sac_leader.zip``)
+``ddpg``    the DDPG leader (stable-baselines3; shipped ``models/ddpg_leader.zip``)
+==========  ===================================================================================
+
+One class per name, for the engine (``E`` environments: ``usv-formation evaluate``, the
+formation task's virtual leader through :class:`usv_formation.policies.engine.EngineLeader`)
+and for ``leader_node`` (``E = 1``) alike. The constructor is ``Policy(ctx, n_envs=1, **options)``
+with the options named as the node's parameters; options a policy does not use are ignored.
+
+The learned leaders (:class:`LearnedLeaderPolicy`) act deterministically on the 31 features
+of :func:`usv_formation.core.observations.leader_features`, which need the actual rudder
+angle (``needs_rudder``). Driving the virtual leader (the default configuration):
+
+- the speed range is scaled to [0, ``speed_limit``], by default the cruise speed (the
+  scenario's, 4 m/s): a virtual leader at the followers' own top speed (5 m/s) leaves them
+  nothing to catch up with (measured: F-ORCA followers 27 m behind on average, no success),
+  while the leader alone keeps its success rate at 4 m/s (93.0% vs 93.3% on 300 arenas with
+  10 obstacles); ``speed_limit`` 0 keeps it still (Fig. 10's hexagon);
+- near the goal it slows down as the LOS leader does (speed at most ``speed_limit`` x
+  distance / ``slow_down_distance``), and once within ``goal_radius`` of the goal it holds
+  there (rudder 0, speed 0) until the episode ends: the policy was trained on episodes that
+  end at the goal and would otherwise circle it, dragging the formation around, and a leader
+  braking from 4 m/s to 0 at the goal makes the followers overshoot their places;
+- a scenario with a waypoint path ending at the sensed goal (Panama) is followed by pure
+  pursuit: the goal the network observes is the path point ``route_lookahead`` metres ahead
+  (:mod:`usv_formation.core.route`); slowing down and the hold refer to the true goal.
+
+:meth:`LearnedLeaderPolicy.for_leader_task` is the leader task's configuration (``evaluate_leader``,
+the benchmark's Fig. 9): the network driven raw, speed range the action space's [0, 5] m/s, no
+slow-down, no hold, no route. A feature that is not finite (a missing rudder angle, a NaN in
+the senses) raises :class:`ValueError` before the GRU memory could be poisoned.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..core.guidance import LOSGuidance
+from ..core.gym_env import unit_to_command
+from ..core.observations import LEADER_OBS, leader_features
+from ..core.params import ParameterError
+from ..core.route import RouteTracker, scenario_route
+from ..core.senses import LeaderSenses
+from .apf import APFPolicy, goal_defaults
+from .base import LeaderContext, LeaderPolicy
+from .dwa import DWAPolicy
+from .registry import register_leader_policy
+
+__all__ = ["LOSPolicy", "APFPolicy", "DWAPolicy", "LearnedLeaderPolicy", "GPPOPolicy", "SACPolicy", "DDPGPolicy"]
+
+
+def _learned_options(what: str, model_file: str) -> dict:
+    """A learned leader's node parameters (``LeaderPolicy.options``)."""
+    return {"model": ("", str, f"{what} checkpoint ({Path(model_file).suffix} with its .json sidecar; "
+                               f"default the shipped models/{model_file})"),
+            "speed_limit": (math.nan, float, "m/s; the policy's speed range is scaled to [0, speed_limit] "
+                                             "(default cruise_speed)")}
+
+
+def _mask(env_mask):
+    return slice(None) if env_mask is None else np.asarray(env_mask, dtype=bool)
+
+
+@register_leader_policy("los")
+class LOSPolicy(LeaderPolicy):
+    """Line-of-sight guidance along the scenario's waypoint path when it ends at the sensed goal,
+    else straight for the goal (:class:`~usv_formation.core.guidance.LOSGuidance`). Memory: the
+    waypoint index. Options ``cruise_speed``, ``goal_radius`` (NaN: the scenario's),
+    ``acceptance_radius``, ``slow_down_distance``."""
+
+    def __init__(self, ctx: LeaderContext, n_envs: int = 1, *, cruise_speed: float = math.nan,
+                 goal_radius: float = math.nan, acceptance_radius: float = 15.0, slow_down_distance: float = 30.0,
+                 **_ignored):
+        cruise, radius = goal_defaults(ctx, cruise_speed, goal_radius)
+        self.guidance = LOSGuidance(ctx.steering, ctx.scenario, n_envs, cruise, radius, acceptance_radius,
+                                    slow_down_distance)
+
+    @property
+    def wp_index(self) -> np.ndarray:
+        return self.guidance.wp_index
+
+    def reset(self, env_mask=None) -> None:
+        self.guidance.reset(env_mask)
+
+    def act(self, senses: LeaderSenses) -> np.ndarray:
+        return self.guidance.act(senses)
+
+
+class LearnedLeaderPolicy(LeaderPolicy):
+    """A trained leader network on the 31 leader features (module docstring).
+
+    Options: ``model`` (checkpoint with its JSON sidecar; empty: the shipped one), ``speed_limit``
+    (m/s, NaN: ``cruise_speed``, itself NaN: the scenario's), ``goal_radius`` (m, NaN: the
+    scenario's), ``slow_down_distance`` (m; 0: none), ``route_lookahead`` (m), ``hold`` (stop
+    within ``goal_radius``), ``route`` (pure pursuit along the scenario's path)."""
+
+    needs_rudder = True
+    what = ""  # in errors, e.g. "G-PPO leader"
+    model_file = ""  # the shipped model in usv_formation/models
+
+    def __init__(self, ctx: LeaderContext, n_envs: int = 1, *, model: str | Path | None = None,
+                 speed_limit: float = math.nan, cruise_speed: float = math.nan, goal_radius: float = math.nan,
+                 slow_down_distance: float = 30.0, route_lookahead: float = 150.0, hold: bool = True,
+                 route: bool = True, **_ignored):
+        from .checkpoints import shipped_model  # noqa: PLC0415 - torch only when used
+
+        vp = ctx.vp
+        path = Path(model).expanduser() if model else shipped_model(self.model_file)
+        if not path.is_file():
+            raise ParameterError(f"parameter 'model': {self.what} model file {str(path)!r} does not exist")
+        if not path.with_suffix(".json").is_file():
+            raise ParameterError(f"parameter 'model': {self.what} model {str(path)!r} has no JSON sidecar "
+                                 f"{str(path.with_suffix('.json'))!r} (written next to it by training)")
+        cruise, self.goal_radius = goal_defaults(ctx, cruise_speed, goal_radius)
+        top = float(vp.action_speed_max)
+        self.speed_limit = cruise if speed_limit is None or math.isnan(speed_limit) else float(speed_limit)
+        if not (math.isfinite(self.speed_limit) and 0.0 <= self.speed_limit <= top):
+            raise ParameterError(f"parameter 'speed_limit' must be in [0, {top}] m/s, got {self.speed_limit}")
+        self.slow_down_distance = float(slow_down_distance)
+        if not (math.isfinite(self.slow_down_distance) and self.slow_down_distance >= 0):
+            raise ParameterError(f"parameter 'slow_down_distance' must be a number >= 0 m, got {slow_down_distance}")
+        self.hold = bool(hold)
+        self.n = int(n_envs)
+        try:
+            self.net = self._load_net(path, self.n)
+        except Exception as exc:  # a wrong or corrupt checkpoint
+            raise ParameterError(f"parameter 'model': cannot load {self.what} model {str(path)!r}: {exc}") from None
+        self.model_path = path
+        self.meta = self.net.meta
+        self.goal_scale = float(self.meta.get("goal_scale", 250.0))
+        self.rudder_limit = float(vp.action_rudder_max)
+        self.rudder_norm = float(vp.rudder_max)
+        path_points = scenario_route(ctx.scenario) if (route and ctx.scenario is not None) else None
+        self.route = None if path_points is None else RouteTracker(path_points, self.n, route_lookahead)
+        self.arrived = np.zeros(self.n, dtype=bool)
+        self.steps = np.zeros(self.n, dtype=np.int64)  # senses acted on since the last reset, per vessel
+        self.last_features: np.ndarray | None = None
+        # warm-up: the first real step should not pay for torch's lazy initialisation
+        self.net.act_unit(np.zeros((self.n, LEADER_OBS), dtype=np.float32))
+        self.reset()
+
+    @classmethod
+    def for_leader_task(cls, ctx: LeaderContext, n_envs: int = 1, **options) -> "LearnedLeaderPolicy":
+        """The leader task's configuration (``evaluate_leader``, Fig. 9): the network's raw
+        commands, speed range the action space's [0, 5] m/s, no slow-down, no hold, no route."""
+        return cls(ctx, n_envs, **{**options, "speed_limit": float(ctx.vp.action_speed_max), "slow_down_distance": 0.0,
+                                   "hold": False, "route": False})
+
+    @staticmethod
+    def _load_net(path: Path, n_envs: int):
+        raise NotImplementedError
+
+    def reset(self, env_mask=None) -> None:
+        self.net.reset(env_mask)
+        m = _mask(env_mask)
+        self.arrived[m] = False
+        self.steps[m] = 0
+        if self.route is not None:
+            self.route.reset(env_mask)
+
+    def observed_goal(self, senses: LeaderSenses) -> np.ndarray:
+        """(E, 2) the goal the network is shown: the route's pure-pursuit point where the scenario's
+        path ends at the sensed goal, else the sensed goal."""
+        if self.route is None:
+            return senses.goal
+        on_route = np.all(np.abs(senses.goal - self.route.points[-1]) <= 1e-3, axis=-1)
+        if not on_route.any():
+            return senses.goal
+        target = self.route.target(senses.eta[:, :2])
+        return np.where(on_route[:, None], target, senses.goal)
+
+    def features(self, senses: LeaderSenses) -> np.ndarray:
+        """(E, 31) float32; :class:`ValueError` without the actual rudder angle or with a non-finite feature."""
+        if senses.n != self.n:
+            raise ValueError(f"the {self.what} policy was built for {self.n} vessels, got senses of {senses.n}")
+        if not np.all(np.isfinite(senses.rudder)):
+            raise ValueError(f"the {self.what} needs the actual rudder angle (leader/joint_states)")
+        obs = LeaderSenses(senses.t, senses.eta, senses.nu, senses.rudder, senses.ranges, self.observed_goal(senses),
+                           senses.range_max)
+        x = leader_features(obs, self.goal_scale, self.rudder_norm)
+        if not np.all(np.isfinite(x)):  # a NaN would poison the GRU memory for good
+            raise ValueError(f"non-finite leader observation {x[~np.isfinite(x)][:4].tolist()}...")
+        return x
+
+    def act(self, senses: LeaderSenses) -> np.ndarray:
+        x = self.last_features = self.features(senses)
+        d = senses.goal - senses.eta[:, :2]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        if self.hold:
+            self.arrived |= dist < self.goal_radius
+        cmd = unit_to_command(self.net.act_unit(x), self.rudder_limit, self.speed_limit)
+        self.steps += 1
+        if self.slow_down_distance > 0:
+            near = self.speed_limit * np.clip(dist / self.slow_down_distance, 0.0, 1.0)
+            cmd[:, 1] = np.minimum(cmd[:, 1], near)
+        cmd[self.arrived] = 0.0  # at the goal: hold
+        if self.speed_limit == 0.0:  # told to keep still
+            cmd[:] = 0.0
+        return cmd
+
+
+@register_leader_policy("gppo")
+class GPPOPolicy(LearnedLeaderPolicy):
+    """The trained G-PPO leader: GRU actor, deterministic (the Gaussian's mean), its memory
+    carried between steps and cleared per vessel by :meth:`reset`."""
+
+    what = "G-PPO leader"
+    model_file = "gppo_leader.pt"
+    options = _learned_options(what, model_file)
+
+    @staticmethod
+    def _load_net(path: Path, n_envs: int):
+        from .checkpoints import GPPOLeaderNet  # noqa: PLC0415 - torch only when used
+
+        return GPPOLeaderNet(path, n_envs)
+
+
+class _SB3Policy(LearnedLeaderPolicy):
+    """A SAC / DDPG leader trained with stable-baselines3 (:class:`usv_formation.policies.checkpoints.SB3LeaderNet`),
+    driven exactly as ``gppo`` is; only the network differs (a feed-forward MLP without memory)."""
+
+    @staticmethod
+    def _load_net(path: Path, n_envs: int):
+        from .checkpoints import SB3LeaderNet  # noqa: PLC0415 - stable-baselines3 only when used
+
+        return SB3LeaderNet(path, n_envs)
+
+
+@register_leader_policy("sac")
+class SACPolicy(_SB3Policy):
+    """The SAC leader (shipped ``models/sac_leader.zip``)."""
+
+    what = "SAC leader"
+    model_file = "sac_leader.zip"
+    options = _learned_options(what, model_file)
+
+
+@register_leader_policy("ddpg")
+class DDPGPolicy(_SB3Policy):
+    """The DDPG leader (shipped ``models/ddpg_leader.zip``)."""
+
+    what = "DDPG leader"
+    model_file = "ddpg_leader.zip"
+    options = _learned_options(what, model_file)
