@@ -148,8 +148,10 @@ def start_sim(processes, ns="", name="sim", **params):
 
 
 def engine_run(seed: int, n_steps: int, cmds=CMDS, scenario="triangle_static"):
-    """The same scenario, seed and commands in-process: eta, nu per step (step 0 = reset)."""
+    """The same scenario, seed and commands in-process: eta, nu per step (step 0 = reset); the
+    sim draws episode ``seed`` as ``evaluate`` does, from the episode's own generator."""
     w = World(load_scenario(scenario), 1, seed=seed)
+    w.reset(seeds=np.array([seed]))
     rud = np.array([[cmds[v][0] for v in VESSELS]])
     spd = np.array([[cmds[v][1] for v in VESSELS]])
     out = [(w.vessels.eta[0].copy(), w.vessels.nu[0].copy())]
@@ -383,6 +385,7 @@ def test_recording_reads_back_and_matches_engine(processes, ns, make_agent, tmp_
     assert_matches_engine(odom, engine_run(11, n), range(n + 1))
     # the actual rudder angle (servo lag and rate limit), per vessel and step, as the engine has it
     w = World(load_scenario("triangle_static"), 1, seed=11)
+    w.reset(seeds=np.array([11]))
     rud = np.array([[CMDS[v][0] for v in VESSELS]])
     spd = np.array([[CMDS[v][1] for v in VESSELS]])
     joints = {(topic.split("/")[-2], m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec): m

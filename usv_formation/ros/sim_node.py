@@ -300,7 +300,11 @@ class SimNode(Node):
 
     def _make_world(self, seed: int) -> World:
         try:
-            return World(self.scenario, 1, with_followers=True, disturbance=self.disturbance, seed=int(seed))
+            w = World(self.scenario, 1, with_followers=True, disturbance=self.disturbance, seed=int(seed))
+            # the episode's own generator, as `usv-formation evaluate --seed S` draws its episode S:
+            # seed S over DDS is the same arena as seed S in-process
+            w.reset(seeds=np.array([int(seed)]))
+            return w
         except Exception as exc:
             raise SimConfigError(f"cannot build the world of scenario '{self.scenario.name}' (parameters 'scenario', "
                                  f"'disturbance', 'seed'): {exc}") from None
