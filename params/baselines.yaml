@@ -1,6 +1,6 @@
 # Classical baselines of the paper's Fig. 9: APF and DWA for the virtual leader, F-APF for the
 # followers (F-ORCA's settings are formation.yaml's orca and guidance sections). The laws are in
-# usv_formation/core/apf.py, dwa.py, fapf.py; docs/baselines.md explains them.
+# usv_formation/policies/apf.py, dwa.py, fapf.py; docs/baselines.md explains them.
 #
 # Tuning (marked "tuned" below): a grid search on TRAINING seeds only, 100 random arenas (episode k
 # on seed k, k = 0..99; evaluation uses 100000+ / 200000+) with 5 dynamic obstacles; leaders alone,

@@ -30,6 +30,7 @@ from usv_formation.core.scenario import load_scenario  # noqa: E402
 from usv_formation.core.tasks import FormationTask, LeaderTask  # noqa: E402
 from usv_formation.core.vessel import VesselParams  # noqa: E402
 from usv_formation.core.world import FormationParams, World  # noqa: E402
+from usv_formation.core.observations import leader_features  # noqa: E402
 from usv_formation.core.senses import LeaderSenses  # noqa: E402
 from usv_formation.policies import LEADER_POLICIES, LeaderContext  # noqa: E402
 from usv_formation.policies.checkpoints import shipped_follower_model, shipped_model  # noqa: E402
@@ -40,8 +41,7 @@ from usv_formation.ros.bag_reader import read_bag_raw  # noqa: E402
 from usv_formation.ros.follower_node import FOLLOWER_POLICIES, FollowerObservation, follower_offset  # noqa: E402
 from usv_formation.ros.leader_node import make_leader_policy  # noqa: E402
 from usv_formation.ros.senses import leader_senses_from_msgs  # noqa: E402
-from usv_formation.ros.observations import (  # noqa: E402
-    RUDDER_NORM, follower_observation_from_msgs, leader_observation_from_msgs)
+from usv_formation.ros.observations import RUDDER_NORM, follower_observation_from_msgs  # noqa: E402
 
 DOMAIN = 81 + os.getpid() % 20  # this module's own range (81..100)
 PROCESS_ENV = {"NUMBA_NUM_THREADS": "1"}  # for the processes the tests start (conftest ros_env)
@@ -67,6 +67,13 @@ def follower_model(tmp_path_factory):
                                   pretrain_iterations=0))
     tr.save(path)
     return path
+
+
+def leader_observation_from_msgs(odom, scan, goal_xy, rudder: float, goal_scale: float = 250.0) -> np.ndarray:
+    """The leader's 31 features from its messages, as leader_node's learned policies build them:
+    senses from the messages (its joint_states carrying ``rudder``), then the engine's features."""
+    js = cv.joint_state_msg(odom.header.stamp, "leader", rudder)
+    return leader_features(leader_senses_from_msgs(odom, scan, goal_xy, js), goal_scale)[0]
 
 
 def _msgs(w, e, v, k):

@@ -1,26 +1,26 @@
-"""The learned policies' observation vectors, built from ROS messages (pure functions).
+"""The followers' observation vectors, built from ROS messages (pure functions).
 
-The trained G-PPO leader and the MAPPO / MHA-MAPPO followers were trained on the engine's
-observations (:func:`usv_formation.core.tasks.leader_observation`, 31 features, and
-:meth:`usv_formation.core.tasks.FormationTask.observe`, 36 per follower). These functions build
+The leader's 31 features are no longer built here: ``leader_node``'s learned policies build them
+from the senses (:func:`usv_formation.ros.senses.leader_senses_from_msgs`, then
+:func:`usv_formation.core.observations.leader_features`), the same function the engine uses.
+
+The MAPPO / MHA-MAPPO followers were trained on the engine's observations
+(:meth:`usv_formation.core.tasks.FormationTask.observe`, 36 per follower). These functions build
 the same vectors from what a vessel receives over ROS: its ``nav_msgs/Odometry``, its
 ``sensor_msgs/LaserScan``, the *actual* rudder angle of its ``<vessel>/joint_states``
-(lagged and rate-limited by the servo; the policies saw that, not the commanded angle), the
-goal (leader) or the leader's odometry (followers). numpy in, numpy out (float32); no node,
-no publisher, no torch.
+(lagged and rate-limited by the servo; the policies saw that, not the commanded angle) and the
+leader's odometry. numpy in, numpy out (float32); no node, no publisher, no torch.
 
 For the same state they equal the engine's features to float32 rounding: the only difference
 is that a LaserScan carries its ranges as float32 (the engine's are float64), which can move
 a lidar feature by one float32 ulp.
 
-Two flavours of each: ``*_from_state`` takes numpy arrays (pose ``eta = [x, y, psi]`` in
+Two flavours: ``*_from_state`` takes numpy arrays (pose ``eta = [x, y, psi]`` in
 ``map``, body velocity ``nu = [u, v, r]``, ranges), ``*_from_msgs`` takes the messages and
 converts them with :mod:`usv_formation.ros.convert` first.
 
-Layouts (see ``usv_formation/core/tasks.py``):
+Layout (see ``usv_formation/core/observations.py``):
 
-- leader (31): ranges / 60 (24), goal distance / ``goal_scale``, sin and cos of the goal's
-  bearing in the body frame, u / 5, v / 5, r (rad/s), rudder / 25 deg;
 - follower (36): ranges / 60 (24), expected position in the body frame / spacing (2), own
   error |p_exp - p| / spacing, u / 5, v / 5, r, rudder / 25 deg (4), the leader's velocity
   (world frame) in the follower's body frame / 5 (2), ORCA's v_new (world frame) in the body
@@ -38,16 +38,13 @@ import math
 
 import numpy as np
 
-from ..core.guidance import wrap_angle
 from ..core.lidar import MAX_RANGE
-from ..core.tasks import FOLLOWER_OBS, LEADER_OBS
+from ..core.tasks import FOLLOWER_OBS
 from . import convert
 
 __all__ = [
     "RUDDER_NORM",
     "SPEED_NORM",
-    "leader_observation_from_state",
-    "leader_observation_from_msgs",
     "follower_observation_from_state",
     "follower_observation_from_msgs",
 ]
@@ -71,37 +68,6 @@ def _check(name: str, a: np.ndarray, shape: tuple) -> np.ndarray:
     if a.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
     return a
-
-
-def leader_observation_from_state(eta, nu, ranges, goal_xy, rudder: float, goal_scale: float = 250.0, *,
-                                  rudder_max: float = RUDDER_NORM) -> np.ndarray:
-    """The leader's 31 features (float32) from numpy state: ``eta`` (3,), ``nu`` (3,),
-    ``ranges`` (24,) in m, ``goal_xy`` (2,) in ``map``, the actual rudder angle (rad)."""
-    eta = _check("eta", eta, (3,))
-    nu = _check("nu", nu, (3,))
-    ranges = _check("ranges", ranges, (convert.N_BEAMS,))
-    goal = _check("goal_xy", goal_xy, (2,))
-    d = goal - eta[:2]
-    bearing = wrap_angle(np.arctan2(d[1], d[0]) - eta[2])
-    dist = np.hypot(d[0], d[1])
-    feats = np.concatenate([ranges / MAX_RANGE, [dist / goal_scale, np.sin(bearing), np.cos(bearing)],
-                            _own_state(nu, float(rudder), rudder_max)])
-    out = feats.astype(np.float32)
-    assert out.shape == (LEADER_OBS,)
-    return out
-
-
-def leader_observation_from_msgs(odom, scan, goal_xy, rudder: float, goal_scale: float = 250.0, *,
-                                 rudder_max: float = RUDDER_NORM) -> np.ndarray:
-    """The leader's 31 features (float32), equal to ``core.tasks.leader_observation(world)``
-    for the same state, from its ``leader/odom``, ``leader/scan``, the goal (x, y) of
-    ``leader/goal`` and the actual rudder angle (rad) of ``leader/joint_states``.
-
-    ``goal_scale`` must be the one the policy was trained with (its sidecar's, 250 m by default).
-    """
-    eta, nu = convert.odom_to_state(odom)
-    return leader_observation_from_state(eta, nu, convert.scan_to_ranges(scan), goal_xy, rudder, goal_scale,
-                                         rudder_max=rudder_max)
 
 
 def follower_observation_from_state(eta, nu, ranges, leader_eta, leader_nu, expected_xy, spacing: float,
