@@ -20,8 +20,8 @@ from usv_formation.policies.apf import APFPolicy, APFParams, apf_command, apf_fo
 from usv_formation.core.guidance import SteeringParams, heading_rudder
 from usv_formation.policies.dwa import DWAPolicy, DWAParams, dwa_command, dwa_plan, dynamic_window
 from usv_formation.policies.base import LeaderContext
-from usv_formation.policies.engine import EngineLeader
-from usv_formation.core.fapf import FAPFFollowers, FAPFParams, fapf_command, fapf_repulsion, fapf_velocity
+from usv_formation.policies.engine import EngineLeader, engine_followers
+from usv_formation.policies.fapf import FAPFParams, fapf_command, fapf_repulsion, fapf_velocity
 from usv_formation.core.lidar import beam_angles
 from usv_formation.core.params import ParameterError
 from usv_formation.core.scenario import parse_scenario
@@ -295,7 +295,7 @@ def test_fapf_engine_wrapper_uses_the_world_expected_positions_and_scans():
                          "leader": {"start": [0.0, 0.0, 0.0], "goal": [150.0, 0.0], "cruise_speed": 3.0},
                          "formation": {"layout": "column", "n_followers": 2, "spacing": 15.0}})
     w = World(sc, 2)
-    a = FAPFFollowers(w)(w)
+    a = engine_followers("fapf", w)(w)
     assert a.shape == (2, 2, 2) and np.all(np.isfinite(a))
     eta, nu = w.vessels.eta, w.vessels.nu
     lead_v = w.obs["velocity"][:, 0]

@@ -157,10 +157,10 @@ def test_resume_without_state_is_a_clear_error(tmp_path):
 
 def _imitation_error(tr, steps=32) -> float:
     """Mean squared distance of the actor's mean to F-ORCA's command along an F-ORCA rollout."""
-    from usv_formation.core.guidance import FORCAFollowers
+    from usv_formation.policies.engine import engine_followers
 
     task, E, N = tr.task, tr.cfg.n_envs, tr.N
-    forca = FORCAFollowers(task.world)
+    forca = engine_followers("forca", task.world)
     obs = task.reset(seeds=500 + np.arange(E))
     h, start, err = tr.model.actor.initial_state(E * N), torch.ones(E * N), []
     for _ in range(steps):
@@ -214,7 +214,7 @@ class _Recorder:
 
 
 def test_trained_leader_drives_the_formation_task_and_holds_at_its_goal():
-    from usv_formation.core.guidance import FORCAFollowers
+    from usv_formation.policies.engine import engine_followers
     from usv_formation.learn.mappo import make_formation_task
 
     assert shipped_model("gppo_leader.pt").exists()
@@ -222,7 +222,7 @@ def test_trained_leader_drives_the_formation_task_and_holds_at_its_goal():
     assert isinstance(task.leader.policy, GPPOPolicy)
     task.leader = rec = _Recorder(task.leader)
     task.reset(seeds=11 + np.arange(4))
-    forca = FORCAFollowers(task.world)
+    forca = engine_followers("forca", task.world)
     for _ in range(300):
         task.step(forca())
     cmds = np.stack([c for c, _ in rec.log])

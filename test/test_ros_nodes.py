@@ -28,7 +28,8 @@ from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
 from conftest import wait_for  # noqa: E402
-from usv_formation.core.guidance import FORCAFollowers, LOSLeader, SteeringParams  # noqa: E402
+from usv_formation.core.guidance import LOSLeader, SteeringParams  # noqa: E402
+from usv_formation.core.senses import FollowerSenses  # noqa: E402
 from usv_formation.core.params import ParameterError  # noqa: E402
 from usv_formation.analysis.rollout import summarize  # noqa: E402
 from usv_formation.core.scenario import load_scenario, parse_scenario  # noqa: E402
@@ -38,7 +39,10 @@ from usv_formation.core.world import FormationParams, World  # noqa: E402
 from usv_formation.ros import convert  # noqa: E402
 from usv_formation.ros.bag_reader import (  # noqa: E402
     message_to_dict, read_bag, read_bag_mcap, trajectory_from_bag)
-from usv_formation.ros.follower_node import forca_from_senses, follower_offset  # noqa: E402
+from usv_formation.ros.follower_node import follower_offset  # noqa: E402
+from usv_formation.policies import FollowerContext  # noqa: E402
+from usv_formation.policies.engine import EngineFollowers  # noqa: E402
+from usv_formation.policies.forca import FORCAPolicy  # noqa: E402
 from usv_formation.core.senses import leader_senses  # noqa: E402
 from usv_formation.policies import LeaderContext  # noqa: E402
 from usv_formation.ros.leader_node import make_leader_policy  # noqa: E402
@@ -48,6 +52,27 @@ from usv_formation.ros.node_common import (  # noqa: E402
 DOMAIN = 61 + os.getpid() % 20  # this module's own range (61..80)
 BEAMS = np.arange(convert.N_BEAMS) * convert.ANGLE_INCREMENT
 STEER = SteeringParams.from_params(FormationParams.from_file(), VesselParams.from_file())
+
+
+def FORCAFollowers(world):  # noqa: N802 - the engine's F-ORCA: the policy layer's class on the world's senses
+    return EngineFollowers(FORCAPolicy(FollowerContext.from_world(world)), world)
+
+
+def forca_from_senses(eta, nu, ranges, beam_angles, range_max, leader_eta, leader_nu, offset_d, offset_theta, fp,
+                      steering, control_period, scan_point_radius=0.5, stop_speed=0.15, deadlock_bias_deg=0.0):
+    """F-ORCA (policies.forca.FORCAPolicy, as follower_node runs it) for one vessel's senses, as a dict."""
+    assert np.allclose(beam_angles, BEAMS)  # the contract's beam layout
+    ctx = FollowerContext(np.array([offset_d]), np.array([offset_theta]), 20.0, fp, VesselParams.from_file(),
+                          control_period, scan_point_radius)
+    pol = FORCAPolicy(ctx, stop_speed=stop_speed, deadlock_bias_deg=deadlock_bias_deg)
+    s = FollowerSenses(np.zeros(1), np.asarray(eta, dtype=float)[None, None], np.asarray(nu, dtype=float)[None, None],
+                       np.zeros((1, 1)), np.asarray(ranges, dtype=float)[None, None],
+                       np.asarray(leader_eta, dtype=float)[None], np.asarray(leader_nu, dtype=float)[None], range_max)
+    cmd = pol.act(s)[0, 0]
+    r = pol.last
+    return {"rudder": float(cmd[0]), "speed": float(cmd[1]), "v_new": r.v_new[0, 0], "v_pref": r.v_pref[0, 0],
+            "expected": r.expected[0, 0], "feasible": bool(r.feasible[0, 0]), "n_neighbors": int(r.n_neighbors[0, 0]),
+            "biased": bool(r.biased[0, 0])}
 
 
 class Inbox(list):

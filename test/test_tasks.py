@@ -7,7 +7,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import parallel_api_test
 
-from usv_formation.core.guidance import FORCAFollowers, LOSLeader
+from usv_formation.core.guidance import LOSLeader
+from usv_formation.policies.engine import engine_followers
 from usv_formation.core.gym_env import LeaderEnv
 from usv_formation.core.pettingzoo_env import FormationParallelEnv
 from usv_formation.analysis.rollout import run_episode, summarize
@@ -89,7 +90,7 @@ def test_auto_reset_reports_final_observation():
     task = FormationTask("random_arena", 3, seed=2, overrides={"n_dynamic_obstacles": 1})
     task.world.vessels.eta[1, 1, :2] = task.world.vessels.eta[1, 2, :2] + 1.0  # two followers overlap
     task.world.sense()
-    ctrl = FORCAFollowers(task.world)
+    ctrl = engine_followers("forca", task.world)
     _, rew, term, _, info = task.step(ctrl())
     assert term[1] and info["collision"][1] and info["done_mask"][1]
     assert info["follower_collision"][1, :2].all()  # still reported after the restart

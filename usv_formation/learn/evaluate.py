@@ -86,7 +86,6 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     from types import SimpleNamespace
 
     from .mappo import make_formation_task
-    from ..policies.checkpoints import FollowerActorNet
 
     if policy not in FOLLOWER_POLICIES:
         raise ValueError(f"policy {policy!r} is unknown; allowed: {list(FOLLOWER_POLICIES)}")
@@ -94,22 +93,17 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
                           n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "")
     task = make_formation_task(cfg, episodes, seed, auto_reset=False)
     obs = task.reset(seeds=seed + np.arange(episodes))
-    if policy == "forca":
-        from ..core.senses import follower_senses
-        from ..policies.base import FollowerContext
-        from ..policies.forca import FORCAPolicy
+    from ..core.senses import follower_senses
+    from ..policies import FOLLOWER_POLICIES as REGISTRY, FollowerContext
 
-        forca = FORCAPolicy(FollowerContext.from_world(task.world))
-        act = lambda task, obs: forca.act(follower_senses(task.world))  # noqa: E731
-    elif policy == "fapf":  # baseline_params: an FAPFParams (default: params/baselines.yaml)
-        from ..core.fapf import FAPFFollowers
-
-        fapf = FAPFFollowers(task.world, baseline_params)
-        act = lambda task, obs: fapf()  # noqa: E731
-    else:
-        if not model:
-            raise ValueError(f"policy {policy!r} needs --model PATH (a .pt with its .json sidecar)")
-        act = FollowerActorNet(model, episodes, n_followers)
+    if policy in ("mha_mappo", "mappo") and not model:
+        raise ValueError(f"policy {policy!r} needs --model PATH (a .pt with its .json sidecar)")
+    options = {"model": model} if model else {}
+    if policy == "fapf" and baseline_params is not None:  # an FAPFParams (the tuning script's grid points)
+        options["params"] = baseline_params
+    # the policy the nodes run, on the senses the nodes receive
+    follow = REGISTRY.get(policy)(FollowerContext.from_world(task.world), episodes, **options)
+    act = lambda task, obs: follow.act(follower_senses(task.world))  # noqa: E731
     done = np.zeros(episodes, dtype=bool)
     success = np.zeros(episodes, dtype=bool)
     collision = np.zeros(episodes, dtype=bool)
@@ -118,10 +112,12 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     t_end = np.full(episodes, np.nan)
     err_sum = np.zeros(episodes)
     n_live = np.zeros(episodes)
+    steps = np.zeros(episodes, dtype=np.int64)
     max_steps = int(np.ceil(task.world.scenario.duration / task.world.dt)) + 1
     for _ in range(max_steps):
         obs, rew, term, trunc, info = task.step(act(task, obs))
         live = ~done
+        steps[live] += 1
         ret[live] += rew[live].mean(axis=-1)
         err_sum[live] += info["formation_error"][live] if np.ndim(info["formation_error"]) == 1 else info["formation_error"][live].mean(axis=-1)
         n_live[live] += 1
@@ -138,4 +134,6 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
             "collision_rate": float(collision.mean()), "follower_collision_rate": float(follower_collision.mean()),
             "timeout_rate": float((done & ~success & ~collision).mean()),
             "navigation_time_s": float(np.nanmean(np.where(success, t_end, np.nan))) if success.any() else None,
-            "average_reward": float(ret.mean()), "mean_formation_error_m": float(np.mean(err_sum / np.maximum(n_live, 1)))}
+            "average_reward": float(ret.mean()), "mean_formation_error_m": float(np.mean(err_sum / np.maximum(n_live, 1))),
+            "episode_outcomes": np.where(success, "success", np.where(collision, "collision", "timeout")).tolist(),
+            "episode_steps": steps.tolist()}

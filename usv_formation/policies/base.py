@@ -79,9 +79,13 @@ class FollowerContext:
 
 
 class LeaderPolicy:
-    """Base of leader decision makers (module docstring)."""
+    """Base of leader decision makers (module docstring). ``options``: the keyword options a node
+    declares as parameters, ``{name: (default, type, description)}``; ``needs_rudder``: the
+    policy observes its actual rudder angle (a node then waits for ``joint_states``)."""
 
     name = ""
+    options: dict = {}
+    needs_rudder = False
 
     def reset(self, env_mask=None) -> None:
         """Nothing to forget by default."""
@@ -91,9 +95,12 @@ class LeaderPolicy:
 
 
 class FollowerPolicy:
-    """Base of follower decision makers (module docstring)."""
+    """Base of follower decision makers (module docstring); ``options`` and ``needs_rudder`` as
+    for :class:`LeaderPolicy`."""
 
     name = ""
+    options: dict = {}
+    needs_rudder = False
 
     def reset(self, env_mask=None) -> None:
         """Nothing to forget by default."""

@@ -10,7 +10,6 @@ bag back and writes the summary and the four-panel plot.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
