@@ -4,8 +4,8 @@
 
 One step is what ``leader_node policy:=gppo`` / ``follower_node policy:=mha_mappo`` do per
 observation once its messages are in: the messages turned into the node's observation
-(``ros.senses.leader_senses_from_msgs`` / ``FollowerObservation.from_msgs``), the 31 / 36 features
-built (for the follower including ORCA on its own lidar returns, ``forca_from_senses``), the
+(``ros.senses.leader_senses_from_msgs`` / ``follower_senses_from_msgs``), the 31 / 36 features
+built (for the follower including ORCA on its own lidar returns, ``core.scan_orca``), the
 GRU forward pass (torch, one thread, as in the nodes) and the command. DDS transport and the
 executor are not included (see ``bench/ros_lockstep.py`` for whole lockstep steps).
 
@@ -37,16 +37,17 @@ import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from usv_formation.core.guidance import FORCAFollowers, SteeringParams  # noqa: E402
 from usv_formation.core.tasks import FormationTask  # noqa: E402
 from usv_formation.core.vessel import VesselParams  # noqa: E402
 from usv_formation.core.world import FormationParams  # noqa: E402
 from usv_formation.policies.checkpoints import shipped_follower_model  # noqa: E402
 from usv_formation.ros import convert as cv  # noqa: E402
-from usv_formation.ros.follower_node import FOLLOWER_POLICIES, FollowerObservation, follower_offset  # noqa: E402
+from usv_formation.policies import FollowerContext  # noqa: E402
+from usv_formation.policies.engine import engine_followers  # noqa: E402
+from usv_formation.ros.follower_node import follower_offset, make_follower_policy  # noqa: E402
 from usv_formation.policies import LeaderContext  # noqa: E402
 from usv_formation.ros.leader_node import make_leader_policy  # noqa: E402
-from usv_formation.ros.senses import leader_senses_from_msgs  # noqa: E402
+from usv_formation.ros.senses import follower_senses_from_msgs, leader_senses_from_msgs  # noqa: E402
 
 WARMUP = 50
 
@@ -55,7 +56,7 @@ def recorded_messages(n_steps: int, seed: int = 0):
     """Per step: (leader odom, scan, joint_states, goal) and (follower_1 odom, scan, joint_states, leader odom)."""
     task = FormationTask("random_arena", 1, seed=seed, overrides={"n_dynamic_obstacles": 10})
     w = task.world
-    fol = FORCAFollowers(w)  # the task's own LOS controller drives the leader
+    fol = engine_followers("forca", w)  # the task's own LOS controller drives the leader
     out = []
     for k in range(n_steps):
         st = cv.stamp_from_ns(k * 500_000_000)
@@ -117,9 +118,8 @@ def main() -> int:
         MAPPOTrainer(MAPPOConfig(n_followers=sc.n_followers, n_envs=4, rollout_steps=16, seq_len=16, minibatches=1,
                                  pretrain_iterations=0)).save(model)
         print(f"no shipped follower model: timing an untrained one of the same architecture ({model.name})")
-    follower = FOLLOWER_POLICIES.make("mha_mappo", offset=follower_offset(sc, 1), formation_params=fp,
-                                      vessel_params=vp, steering=SteeringParams.from_params(fp, vp),
-                                      control_period=sc.control_period, scenario=sc, model=str(model))
+    ctx = FollowerContext(sc.offsets_d, sc.offsets_theta, float(sc.spacing), fp, vp, float(sc.control_period), 0.5, sc)
+    follower = make_follower_policy("mha_mappo", ctx.only(follower_offset(sc, 1)), model=str(model))
 
     def lead_step(m):
         odom, scan, js, goal = m[0]
@@ -131,11 +131,11 @@ def main() -> int:
 
     def fol_step(m):
         odom, scan, js, lodom = m[1]
-        return follower.act(FollowerObservation.from_msgs(odom, scan, lodom, js))
+        return follower.act(follower_senses_from_msgs(odom, scan, lodom, js))[0, 0]
 
     def fol_obs(m):
         odom, scan, js, lodom = m[1]
-        return follower.observation(FollowerObservation.from_msgs(odom, scan, lodom, js))
+        return follower.observation(follower_senses_from_msgs(odom, scan, lodom, js))[0, 0]
 
     x_lead = np.stack([lead_obs(m) for m in steps])
     x_fol = np.stack([fol_obs(m) for m in steps])

@@ -290,7 +290,7 @@ def test_fapf_velocity_above_the_maximum_is_scaled_down_keeping_its_direction():
     np.testing.assert_allclose(v / 5.0, raw / math.hypot(*raw), atol=1e-12)
 
 
-def test_fapf_engine_wrapper_uses_the_world_expected_positions_and_scans():
+def test_fapf_engine_policy_uses_the_expected_positions_and_scans():
     sc = parse_scenario({"name": "fapf_two", "kind": "scripted", "duration": 30.0,
                          "leader": {"start": [0.0, 0.0, 0.0], "goal": [150.0, 0.0], "cruise_speed": 3.0},
                          "formation": {"layout": "column", "n_followers": 2, "spacing": 15.0}})
@@ -301,7 +301,9 @@ def test_fapf_engine_wrapper_uses_the_world_expected_positions_and_scans():
     lead_v = w.obs["velocity"][:, 0]
     for e in range(2):
         for i in range(2):
-            r, s, _ = fapf_command(eta[e, i + 1], nu[e, i + 1], w.obs["follower_scan"][e, i], w.obs["expected"][e, i],
+            # the follower senses its scan as a LaserScan carries it (float32 ranges)
+            ranges = w.obs["follower_scan"][e, i].astype(np.float32).astype(float)
+            r, s, _ = fapf_command(eta[e, i + 1], nu[e, i + 1], ranges, w.obs["expected"][e, i],
                                    lead_v[e], w.obs["chi"][e], FAPF, STEER, angles=beam_angles(24))
             assert (a[e, i, 0], a[e, i, 1]) == (pytest.approx(float(r), abs=1e-12), pytest.approx(float(s), abs=1e-12))
 

@@ -25,7 +25,9 @@ from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
 
 from conftest import wait_for  # noqa: E402
 from usv_formation.core.guidance import LOSLeader, SteeringParams  # noqa: E402
-from usv_formation.core.fapf import FAPFFollowers, FAPFParams  # noqa: E402
+from usv_formation.core.senses import FollowerSenses  # noqa: E402
+from usv_formation.policies.engine import engine_followers  # noqa: E402
+from usv_formation.policies.fapf import FAPFParams  # noqa: E402
 from usv_formation.core.params import ParameterError  # noqa: E402
 from usv_formation.core.scenario import parse_scenario  # noqa: E402
 from usv_formation.core.senses import leader_senses  # noqa: E402
@@ -33,8 +35,21 @@ from usv_formation.core.tasks import LeaderTask  # noqa: E402
 from usv_formation.core.vessel import VesselParams  # noqa: E402
 from usv_formation.core.world import FormationParams, World  # noqa: E402
 from usv_formation.ros import convert  # noqa: E402
-from usv_formation.ros.follower_node import (  # noqa: E402
-    FOLLOWER_POLICIES, FollowerObservation, fapf_from_senses, make_follower_policy)
+from usv_formation.policies import FOLLOWER_POLICIES, FollowerContext  # noqa: E402
+from usv_formation.ros.follower_node import make_follower_policy  # noqa: E402
+from usv_formation.ros.senses import follower_senses_from_msgs  # noqa: E402
+
+
+def fapf_from_senses(eta, nu, ranges, range_max, leader_eta, leader_nu, offset_d, offset_theta, fp, params):
+    """F-APF (policies.fapf.FAPFPolicy, as follower_node builds it) on one follower's senses, as a dict."""
+    ctx = FollowerContext(np.array([offset_d]), np.array([offset_theta]), 20.0, fp, VesselParams.from_file(), 0.5)
+    pol = make_follower_policy("fapf", ctx, params=params)
+    s = FollowerSenses(np.zeros(1), np.asarray(eta, dtype=float)[None, None], np.asarray(nu, dtype=float)[None, None],
+                       np.full((1, 1), np.nan), np.asarray(ranges, dtype=float)[None, None],
+                       np.asarray(leader_eta, dtype=float)[None], np.asarray(leader_nu, dtype=float)[None], range_max)
+    cmd = pol.act(s)[0, 0]
+    return {"rudder": float(cmd[0]), "speed": float(cmd[1]), "expected": pol.last["expected"][0, 0],
+            "velocity": pol.last["velocity"][0, 0]}
 from usv_formation.policies import LEADER_POLICIES, LeaderContext  # noqa: E402
 from usv_formation.policies.apf import APFPolicy  # noqa: E402
 from usv_formation.policies.dwa import DWAParams, DWAPolicy, dwa_command  # noqa: E402
@@ -84,20 +99,22 @@ def test_leader_node_policy_equals_the_engine(name, engine_cls):
 
 def test_fapf_node_policy_equals_the_engine():
     w = World(parse_scenario(COURSE), 1)
-    lead, fol = LOSLeader(w), FAPFFollowers(w)
+    lead, fol = LOSLeader(w), engine_followers("fapf", w)
     sc = w.scenario
-    pols = [make_follower_policy("fapf", offset=(sc.offsets_d[i], sc.offsets_theta[i]), formation_params=w.fp,
-                                 steering=SteeringParams.from_world(w)) for i in range(3)]
+    ctx = FollowerContext.from_world(w)
+    pols = [make_follower_policy("fapf", ctx.only((sc.offsets_d[i], sc.offsets_theta[i]))) for i in range(3)]
     seen = 0
     for _ in range(150):
         a, ld = fol(w), lead(w)
         eta, nu = w.vessels.eta[0], w.vessels.nu[0]
         for i, pol in enumerate(pols):
-            obs = FollowerObservation(0.0, eta[i + 1].copy(), nu[i + 1].copy(), w.obs["follower_scan"][0, i], BEAMS,
-                                      60.0, eta[0].copy(), nu[0].copy())
+            # follower i's senses (the node builds the same from its messages: test_follower_parity.py)
+            ranges = w.obs["follower_scan"][0, i].astype(np.float32).astype(float)
+            obs = FollowerSenses(w.t[:1].copy(), eta[None, i + 1:i + 2].copy(), nu[None, i + 1:i + 2].copy(),
+                                 np.full((1, 1), np.nan), ranges[None, None], eta[None, 0].copy(), nu[None, 0].copy())
             seen += bool((obs.ranges < pol.params.influence_distance).any())
-            rudder, speed = pol.act(obs)
-            np.testing.assert_allclose(pol.last["expected"], w.obs["expected"][0, i], atol=1e-12)
+            rudder, speed = pol.act(obs)[0, 0]
+            np.testing.assert_allclose(pol.last["expected"][0, 0], w.obs["expected"][0, i], atol=1e-12)
             # the beam angles differ from the engine's by at most an ulp (k * (2 pi / 24) vs 2 pi k / 24)
             np.testing.assert_allclose([rudder, speed], a[0, i], atol=1e-9)
         # (a collision does not end the world's run: the comparison goes on through it)
@@ -186,12 +203,13 @@ def test_fapf_follower_node_answers_with_the_core_command(processes, probe):
     cmd = wait_for(lambda: _cmd_for(box, 3.0), 15.0, what="follower_2/cmd stamped 3.0 s")
     rudder, speed = convert.parse_cmd(cmd)
     # what the node reads from these messages, after the wire (a LaserScan's angles and ranges are float32)
-    o = FollowerObservation.from_msgs(_wire(convert.odom_msg(st, "follower_2", eta, nu)), _wire(scan),
-                                      _wire(convert.odom_msg(st, "leader", lead_eta, lead_nu)))
-    ref = fapf_from_senses(o.eta, o.nu, o.ranges, o.beam_angles, o.range_max, o.leader_eta, o.leader_nu, 20.0,
-                           math.pi / 2, FP, STEER, FAPFParams.from_file())
+    o = follower_senses_from_msgs(_wire(convert.odom_msg(st, "follower_2", eta, nu)), _wire(scan),
+                                  _wire(convert.odom_msg(st, "leader", lead_eta, lead_nu)), None)
+    o_eta, o_nu, o_ranges, o_leta, o_lnu = o.eta[0, 0], o.nu[0, 0], o.ranges[0, 0], o.leader_eta[0], o.leader_nu[0]
+    ref = fapf_from_senses(o_eta, o_nu, o_ranges, o.range_max, o_leta, o_lnu, 20.0, math.pi / 2, FP,
+                           FAPFParams.from_file())
     assert ref["expected"] == pytest.approx([0.0, 20.0])
     assert (rudder, speed) == (pytest.approx(ref["rudder"], abs=1e-12), pytest.approx(ref["speed"], abs=1e-12))
-    free = fapf_from_senses(o.eta, o.nu, np.full(24, 60.0), o.beam_angles, 60.0, o.leader_eta, o.leader_nu, 20.0,
-                            math.pi / 2, FP, STEER, FAPFParams.from_file())
+    free = fapf_from_senses(o_eta, o_nu, np.full(24, 60.0), 60.0, o_leta, o_lnu, 20.0, math.pi / 2, FP,
+                            FAPFParams.from_file())
     assert ref["velocity"][1] < free["velocity"][1]  # pushed away from the return to port

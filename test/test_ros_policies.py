@@ -38,10 +38,12 @@ from usv_formation.policies.engine import EngineLeader  # noqa: E402
 from usv_formation.policies.leaders import GPPOPolicy  # noqa: E402
 from usv_formation.ros import convert as cv  # noqa: E402
 from usv_formation.ros.bag_reader import read_bag_raw  # noqa: E402
-from usv_formation.ros.follower_node import FOLLOWER_POLICIES, FollowerObservation, follower_offset  # noqa: E402
+from usv_formation.policies import FOLLOWER_POLICIES, FollowerContext  # noqa: E402
+from usv_formation.ros.follower_node import follower_offset, make_follower_policy  # noqa: E402
 from usv_formation.ros.leader_node import make_leader_policy  # noqa: E402
-from usv_formation.ros.senses import leader_senses_from_msgs  # noqa: E402
-from usv_formation.ros.observations import RUDDER_NORM, follower_observation_from_msgs  # noqa: E402
+from usv_formation.ros.senses import follower_senses_from_msgs, leader_senses_from_msgs  # noqa: E402
+from usv_formation.core.observations import RUDDER_NORM, assemble_follower_features  # noqa: E402
+from usv_formation.policies.engine import engine_followers  # noqa: E402
 
 DOMAIN = 81 + os.getpid() % 20  # this module's own range (81..100)
 PROCESS_ENV = {"NUMBA_NUM_THREADS": "1"}  # for the processes the tests start (conftest ros_env)
@@ -74,6 +76,23 @@ def leader_observation_from_msgs(odom, scan, goal_xy, rudder: float, goal_scale:
     senses from the messages (its joint_states carrying ``rudder``), then the engine's features."""
     js = cv.joint_state_msg(odom.header.stamp, "leader", rudder)
     return leader_features(leader_senses_from_msgs(odom, scan, goal_xy, js), goal_scale)[0]
+
+
+def follower_observation_from_msgs(odom, scan, leader_odom, expected_xy, spacing, rudder, v_new_world,
+                                   emergency_distance):
+    """One follower's 36 features from its messages (its joint_states carrying ``rudder``), with the
+    expected position and ORCA's v_new given: the assembly step of core.observations.follower_features."""
+    js = cv.joint_state_msg(odom.header.stamp, "follower_1", rudder)
+    s = follower_senses_from_msgs(odom, scan, leader_odom, js)
+    lead_eta, lead_nu = s.leader_eta[0], s.leader_nu[0]
+    lead_v = np.array([math.cos(lead_eta[2]) * lead_nu[0] - math.sin(lead_eta[2]) * lead_nu[1],
+                       math.sin(lead_eta[2]) * lead_nu[0] + math.cos(lead_eta[2]) * lead_nu[1]])
+    return assemble_follower_features(s, np.asarray(expected_xy, dtype=float)[None, None], lead_v[None],
+                                      np.asarray(v_new_world, dtype=float)[None, None], spacing, emergency_distance)[0, 0]
+
+
+def _follower_senses(odom, scan, leader_odom, js):
+    return follower_senses_from_msgs(odom, scan, leader_odom, js)
 
 
 def _msgs(w, e, v, k):
@@ -109,11 +128,9 @@ def test_leader_observation_from_msgs_equals_engine():
 
 
 def test_follower_observation_from_msgs_equals_engine():
-    from usv_formation.core.guidance import FORCAFollowers
-
     task = FormationTask("random_arena", 2, seed=3, overrides={"n_dynamic_obstacles": 10})
     w = task.world
-    drive = FORCAFollowers(w)
+    drive = engine_followers("forca", w)
     sp = w.scenario.spacing
     flags = []
     for k in range(60):
@@ -122,8 +139,10 @@ def test_follower_observation_from_msgs_equals_engine():
             lead, _ = _msgs(w, e, 0, k)
             for i in range(w.n_followers):
                 odom, scan = _msgs(w, e, i + 1, k)
-                x = follower_observation_from_msgs(odom, scan, lead, w.obs["expected"][e, i], sp,
-                                                   float(w.vessels.rudder[e, i + 1]), w.obs["orca_velocity"][e, i],
+                # the expected position and v_new the engine's features were built from (v_new: ORCA on
+                # the own lidar returns, core.scan_orca; the engine's true-state ORCA is for rewards only)
+                x = follower_observation_from_msgs(odom, scan, lead, task.last_scan_orca.expected[e, i], sp,
+                                                   float(w.vessels.rudder[e, i + 1]), task.last_scan_orca.v_new[e, i],
                                                    task.rp.emergency_distance)
                 assert x.dtype == np.float32 and x.shape == (36,)
                 np.testing.assert_allclose(x, ref[e, i], **F32, err_msg=f"env {e} follower {i} step {k}")
@@ -242,11 +261,29 @@ def test_gppo_leader_with_cruise_speed_zero_keeps_still_in_the_node_and_in_proce
         np.testing.assert_array_equal(ctrl(w), [[0.0, 0.0]])
 
 
+class _OneFollower:
+    """A follower_node's policy for one follower (make_follower_policy, as the node builds it),
+    acting on one observation's messages: ``act(msgs) -> (rudder, speed)``."""
+
+    def __init__(self, model, fid, scenario, name):
+        sc = load_scenario(scenario)
+        ctx = FollowerContext(np.array([0.0]), np.array([0.0]), float(sc.spacing), FP, VP, float(sc.control_period),
+                              0.5, sc).only(follower_offset(sc, fid))
+        self.policy = make_follower_policy(name, ctx, model=str(model))
+        self.spacing, self.emergency_distance = self.policy.spacing, self.policy.emergency_distance
+
+    def reset(self):
+        self.policy.reset()
+
+    def observation(self, senses):
+        return self.policy.observation(senses)[0, 0]
+
+    def act(self, senses):
+        return tuple(float(x) for x in self.policy.act(senses)[0, 0])
+
+
 def _follower_policy(model, fid=1, scenario="triangle_static", name="mha_mappo"):
-    sc = load_scenario(scenario)
-    return FOLLOWER_POLICIES.make(name, offset=follower_offset(sc, fid), formation_params=FP, vessel_params=VP,
-                                  steering=SteeringParams.from_params(FP, VP), control_period=sc.control_period,
-                                  scenario=sc, model=str(model))
+    return _OneFollower(model, fid, scenario, name)
 
 
 def test_learned_follower_policy_carries_and_resets_its_memory(follower_model):
@@ -257,7 +294,7 @@ def test_learned_follower_policy_carries_and_resets_its_memory(follower_model):
     w = World(load_scenario("triangle_static"), 1, seed=0)
     lead, _ = _msgs(w, 0, 0, 0)
     odom, scan = _msgs(w, 0, 1, 0)
-    obs = FollowerObservation.from_msgs(odom, scan, lead, cv.joint_state_msg(odom.header.stamp, "follower_1", 0.05))
+    obs = _follower_senses(odom, scan, lead, cv.joint_state_msg(odom.header.stamp, "follower_1", 0.05))
     x = pol.observation(obs)
     ref = LearnedActor(follower_model, n_envs=1, n_followers=1)
     want = ref.act_unit(x[None, None])[0, 0]
@@ -413,8 +450,8 @@ def test_gppo_leader_and_mha_mappo_followers_over_ros(processes, tmp_path, follo
             for s in stamps:
                 if s == ep2 and reset_at_episode_2:
                     pol.reset()
-                obs = FollowerObservation.from_msgs(run[f"/{v}/odom"][s], run[f"/{v}/scan"][s], run["/leader/odom"][s],
-                                                    run[f"/{v}/joint_states"][s])
+                obs = _follower_senses(run[f"/{v}/odom"][s], run[f"/{v}/scan"][s], run["/leader/odom"][s],
+                                       run[f"/{v}/joint_states"][s])
                 out[s] = pol.act(obs)
             replay[reset_at_episode_2] = out
         for s in stamps:

@@ -27,7 +27,8 @@ from .scan_orca import ScanORCAResult, scan_orca
 from .senses import FollowerSenses, LeaderSenses, wrap_yaw
 
 __all__ = ["LEADER_OBS", "FOLLOWER_OBS", "SPEED_NORM", "RUDDER_NORM", "FollowerFeatureConfig", "leader_features",
-           "follower_features"]
+           "follower_features",
+           "assemble_follower_features"]
 
 LEADER_OBS = 31
 FOLLOWER_OBS = 36
@@ -80,12 +81,20 @@ class FollowerFeatureConfig:
 def follower_features(s: FollowerSenses, cfg: FollowerFeatureConfig) -> tuple[np.ndarray, ScanORCAResult]:
     """(E, F, 36) float32 (module docstring) and the ORCA result they were built from."""
     orca = scan_orca(s, cfg.offsets_d, cfg.offsets_theta, cfg.fp, cfg.max_speed, cfg.time_step, cfg.point_radius)
+    return assemble_follower_features(s, orca.expected, orca.leader_velocity, orca.v_new, cfg.spacing,
+                                      cfg.emergency_distance, cfg.rudder_norm), orca
+
+
+def assemble_follower_features(s: FollowerSenses, expected, leader_velocity, v_new, spacing: float,
+                               emergency_distance: float, rudder_norm: float = RUDDER_NORM) -> np.ndarray:
+    """The 36 features from the senses and what :func:`follower_features` derives from them: the
+    expected positions (E, F, 2), the leader's map-frame velocity (E, 2) and ORCA's v_new (E, F, 2)."""
     psi = s.eta[..., 2]
-    diff = orca.expected - s.eta[..., :2]
+    diff = np.asarray(expected, dtype=float) - s.eta[..., :2]
     err = np.hypot(diff[..., 0], diff[..., 1])
-    lead_v = _body(np.broadcast_to(orca.leader_velocity[:, None, :], diff.shape), psi) / SPEED_NORM
-    emergency = (s.ranges.min(axis=-1) < cfg.emergency_distance).astype(float)
-    feats = [s.ranges / MAX_RANGE, _body(diff, psi) / cfg.spacing, (err / cfg.spacing)[..., None],
-             _own_state(s.nu, s.rudder, cfg.rudder_norm), lead_v, _body(orca.v_new, psi) / SPEED_NORM,
+    lead_v = _body(np.broadcast_to(np.asarray(leader_velocity, dtype=float)[:, None, :], diff.shape), psi) / SPEED_NORM
+    emergency = (s.ranges.min(axis=-1) < emergency_distance).astype(float)
+    feats = [s.ranges / MAX_RANGE, _body(diff, psi) / spacing, (err / spacing)[..., None],
+             _own_state(s.nu, s.rudder, rudder_norm), lead_v, _body(np.asarray(v_new, dtype=float), psi) / SPEED_NORM,
              emergency[..., None]]
-    return np.concatenate(feats, axis=-1).astype(np.float32), orca
+    return np.concatenate(feats, axis=-1).astype(np.float32)

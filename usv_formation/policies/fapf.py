@@ -153,11 +153,13 @@ class FAPFPolicy(FollowerPolicy):
         self.ctx = ctx
         self.params = params
         self.steering = ctx.steering
+        self.last: dict | None = None
 
     def act(self, senses: FollowerSenses) -> np.ndarray:
         c = self.ctx
         chi, expected, lead_v = place_from_leader(senses.leader_eta, senses.leader_nu, c.offsets_d, c.offsets_theta,
                                                   c.fp.min_course_speed)
-        rudder, speed, _ = fapf_command(senses.eta, senses.nu, senses.ranges, expected, lead_v[:, None, :],
+        rudder, speed, v = fapf_command(senses.eta, senses.nu, senses.ranges, expected, lead_v[:, None, :],
                                         chi[:, None], self.params, self.steering, senses.range_max, BEAM_ANGLES)
+        self.last = {"expected": expected, "chi": chi, "velocity": v}  # diagnostics of the last call
         return np.stack([rudder, speed], axis=-1)
