@@ -56,7 +56,7 @@ class LearnedFollowerPolicy(FollowerPolicy):
             algo = "" if self.algorithm == "mha_mappo" else f" --algorithm {self.algorithm}"
             hint = (f"; train one with `usv-formation train followers --followers {n_formation}{algo} --out {path}`"
                     if path == default else "")
-            raise ParameterError(f"parameter 'model': {self.algorithm} model file {str(path)!r} does not exist{hint}")
+            raise ParameterError(f"parameter 'model': {self.algorithm} model file {path} does not exist{hint}")
         if not path.with_suffix(".json").is_file():
             raise ParameterError(f"parameter 'model': {self.algorithm} model {str(path)!r} has no JSON sidecar "
                                  f"{str(path.with_suffix('.json'))!r} (written next to it by training)")
