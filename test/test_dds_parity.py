@@ -7,8 +7,9 @@ followers) against ``usv-formation evaluate --policy mha_mappo --followers 6 --o
 same outcome (success, collision, timeout) at the same step. The sim draws episode S as the
 evaluation does, the nodes build the engine's senses from their messages, and lockstep
 applies every command to the step it answers, so nothing but float rounding could tell the
-two apart; a lockstep miss would (the sim then applies a fallback command), so the run's
-misses are checked to be zero first.
+two apart. A lockstep miss would (the sim then applies a fallback command): the sim waits up
+to 60 s for each answer here (a loaded machine must not decide the test), and the run's
+misses are checked to be zero.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def test_seeds_end_the_same_way_in_process_and_over_dds(engine_outcomes, ros_env
     for s in SEEDS:
         out = tmp_path / f"seed{s}"
         assert main(["ros-run", "--scenario", "random_arena", "--seed", str(s), "--out", str(out),
-                     "--timeout", "300"]) == 0
+                     "--timeout", "600", "--lockstep-timeout", "60"]) == 0
         summary = json.loads((out / "summary.json").read_text())
         statuses = [m for _, m in read_bag(out / "bag", ["/sim/status"])["/sim/status"]]
         last = json.loads(statuses[-1].data)

@@ -61,7 +61,8 @@ def _cmd_ros_run(args) -> int:
     from .analysis.ros_run import run_ros_scenario
 
     s = run_ros_scenario(args.scenario, args.out, seed=args.seed, disturbance=args.disturbance or "",
-                         timeout_s=args.timeout, leader_policy=args.leader_policy, follower_policy=args.follower_policy)
+                         timeout_s=args.timeout, leader_policy=args.leader_policy, follower_policy=args.follower_policy,
+                         lockstep_timeout_s=args.lockstep_timeout)
     _print_summary(s)
     print(f"  bag: {s['bag']} (MCAP, rosbag2 version 9; replay with `replay_node --ros-args -p bag:={s['bag']}`)")
     print(f"  wrote {s['plot']} and {Path(args.out) / 'summary.json'} (wall time {s['wall_time_s']:.1f} s)")
@@ -314,7 +315,7 @@ def _cmd_panama(args) -> int:
     out = Path(args.out)
     s = record_ros_scenario(args.scenario, out, seed=args.seed, disturbance=args.disturbance or "",
                             timeout_s=args.timeout, leader_policy=args.leader_policy,
-                            follower_policy=args.follower_policy)
+                            follower_policy=args.follower_policy, lockstep_timeout_s=args.lockstep_timeout)
     print(f"[panama] recorded {s['bag']} in {s['wall_time_s']:.1f} s of wall time; the report, from the bag:")
     r = report_from_bag(s["bag"], out / "report", extra={k: s[k] for k in ("seed", "disturbance", "controllers")})
     print_report(r)
@@ -337,6 +338,10 @@ def _ros_run_arguments(p: argparse.ArgumentParser, *, scenario: str, out: str, t
     p.add_argument("--follower-policy", choices=ROS_FOLLOWER_POLICIES, default="mha_mappo",
                    help="follower_node policy (default: the shipped MHA-MAPPO followers for the scenario's count)")
     p.add_argument("--require-success", action="store_true", help="exit 1 unless the run succeeds")
+    p.add_argument("--lockstep-timeout", type=float, default=1.0,
+                   help="sim_node's lockstep_timeout_s: seconds it waits for every answer before it counts a miss "
+                        "and applies a fallback command (default 1.0; raise it on a loaded machine when the run "
+                        "must be the in-process run exactly)")
 
 
 def main(argv=None) -> int:

@@ -17,12 +17,13 @@ __all__ = ["run_ros_scenario"]
 
 def run_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, disturbance: str = "",
                      timeout_s: float = 600.0, echo=print, leader_policy: str = "gppo",
-                     follower_policy: str = "mha_mappo") -> dict:
+                     follower_policy: str = "mha_mappo", lockstep_timeout_s: float = 1.0) -> dict:
     """Run ``scenario`` as ROS processes; returns the summary computed from the recorded bag.
     ``leader_policy`` / ``follower_policy`` are the nodes' ``policy`` parameters (learned ones
     load the shipped models)."""
     run = record_ros_scenario(scenario, out_dir, seed=seed, disturbance=disturbance, timeout_s=timeout_s, echo=echo,
-                              leader_policy=leader_policy, follower_policy=follower_policy)
+                              leader_policy=leader_policy, follower_policy=follower_policy,
+                              lockstep_timeout_s=lockstep_timeout_s)
     sc = load_scenario(scenario)
     out = Path(out_dir)
     traj = trajectory_from_bag(run["bag"], sc)

@@ -42,8 +42,17 @@ def shipped_follower_model(n_followers: int, algorithm: str = "mha_mappo") -> Pa
     return MODELS_DIR / f"{algorithm}_{n_followers}_followers.pt"
 
 
+# Inference runs in float64 (the weights trained in float32, cast once): a float32 matrix product
+# rounds differently for different batch sizes (measured: 4.8e-7 between a batch of 6 followers
+# and 6 batches of 1), and through a GRU's memory and the vessels' dynamics such a difference
+# grew to a different episode outcome (seed 5006: a timeout in-process, a collision over DDS,
+# where each node runs a batch of 1). In float64 the batch difference is ~1e-15 and the 36
+# float32 features absorb it, so a seed ends the same way in-process and in the nodes.
+INFERENCE_DTYPE = torch.float64
+
+
 class GPPOLeaderNet:
-    """A trained G-PPO leader acting deterministically, batched over ``n_envs``."""
+    """A trained G-PPO leader acting deterministically, batched over ``n_envs`` (float64 inference)."""
 
     def __init__(self, path: str | Path, n_envs: int):
         meta = read_sidecar(path)
@@ -51,8 +60,9 @@ class GPPOLeaderNet:
         self.model = GRUActorCritic(LEADER_OBS, 2, int(meta.get("hidden", 128)))
         self.model.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
         self.model.eval()
-        self.state = self.model.initial_state(n_envs)
-        self.start = torch.ones(n_envs)
+        self.model.to(INFERENCE_DTYPE)
+        self.state = self.model.initial_state(n_envs).to(INFERENCE_DTYPE)
+        self.start = torch.ones(n_envs, dtype=INFERENCE_DTYPE)
 
     def reset(self, env_mask=None) -> None:
         if env_mask is None:
@@ -63,7 +73,8 @@ class GPPOLeaderNet:
     @torch.no_grad()
     def act_unit(self, obs: np.ndarray) -> np.ndarray:
         """Normalised action in [-1, 1]^2 per environment."""
-        a, self.state = self.model.act_deterministic(torch.as_tensor(obs, dtype=torch.float32), self.state, self.start)
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32), dtype=INFERENCE_DTYPE)
+        a, self.state = self.model.act_deterministic(x, self.state, self.start)
         self.start = torch.zeros_like(self.start)
         return a.numpy()
 
@@ -113,7 +124,8 @@ class SB3LeaderNet:
 
 
 class FollowerActorNet:
-    """The followers' shared actor from a MAPPO or MHA-MAPPO checkpoint, for ``n_envs`` x N followers."""
+    """The followers' shared actor from a MAPPO or MHA-MAPPO checkpoint, for ``n_envs`` x N followers
+    (float64 inference, see ``INFERENCE_DTYPE``)."""
 
     def __init__(self, path: str | Path, n_envs: int, n_followers: int | None = None):
         meta = read_sidecar(path)
@@ -123,9 +135,10 @@ class FollowerActorNet:
         state = torch.load(path, map_location="cpu", weights_only=True)
         self.actor.load_state_dict({k[len("actor."):]: v for k, v in state.items() if k.startswith("actor.")})
         self.actor.eval()
+        self.actor.to(INFERENCE_DTYPE)
         self.n_envs = n_envs
-        self.h = self.actor.initial_state(n_envs * self.n_followers)
-        self.start = torch.ones(n_envs * self.n_followers)
+        self.h = self.actor.initial_state(n_envs * self.n_followers).to(INFERENCE_DTYPE)
+        self.start = torch.ones(n_envs * self.n_followers, dtype=INFERENCE_DTYPE)
 
     def reset(self, env_mask=None) -> None:
         if env_mask is None:
@@ -137,7 +150,7 @@ class FollowerActorNet:
     @torch.no_grad()
     def act_unit(self, obs: np.ndarray) -> np.ndarray:
         """``obs`` (E, N, 36) -> normalised actions (E, N, 2)."""
-        o = torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(-1, FOLLOWER_OBS))
+        o = torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(-1, FOLLOWER_OBS), dtype=INFERENCE_DTYPE)
         a, self.h = self.actor.act_deterministic(o, self.h, self.start)
         self.start = torch.zeros_like(self.start)
         return a.numpy().reshape(self.n_envs, self.n_followers, 2)

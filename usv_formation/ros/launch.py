@@ -43,7 +43,7 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
 
 def record_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, disturbance: str = "",
                         timeout_s: float = 600.0, echo=print, leader_policy: str = "gppo",
-                        follower_policy: str = "mha_mappo") -> dict:
+                        follower_policy: str = "mha_mappo", lockstep_timeout_s: float = 1.0) -> dict:
     """Run ``scenario`` as ROS processes, recording ``out_dir/bag``; reads nothing back.
     Returns the run's facts: ``seed``, ``disturbance``, ``bag``, ``wall_time_s``,
     ``controllers``, ``processes`` (what :func:`run_ros_scenario` adds to its summary)."""
@@ -80,7 +80,7 @@ def record_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, di
             procs.append(start(f"follower_node_{i}", "usv_formation.ros.follower_node",
                                {"follower_id": i, "scenario": scen_arg, "policy": follower_policy}))
         sim_params = {"scenario": scen_arg, "seed": seed, "mode": "lockstep", "record": str(bag),
-                      "stop_at_episode_end": "true"}
+                      "stop_at_episode_end": "true", "lockstep_timeout_s": float(lockstep_timeout_s)}
         if disturbance:
             sim_params["disturbance"] = disturbance
         name, sim = start("sim_node", "usv_formation.ros.sim_node", sim_params)
