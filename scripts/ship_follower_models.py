@@ -1,0 +1,108 @@
+"""Copy the follower models made by ``scripts/train_followers.sh`` into ``usv_formation/models``.
+
+    python scripts/ship_follower_models.py ALGORITHM TRAIN_DIR [EVAL_DIR]
+
+``TRAIN_DIR`` is the script's output folder (``stage3/`` holds the 6-follower model after its
+three stages, ``f2/``..``f4/`` the 2-4 follower models). The shipped sidecar is the training
+run's own, plus ``lineage`` (each stage's command, steps and wall time, read from the run's
+history), ``reproduce`` (the one command that trains them all) and ``sha256`` of the weights.
+With ``EVAL_DIR``, the evaluation JSON ``new_<algorithm>_<F>.json`` written by
+``usv-formation evaluate --json`` for exactly these weights goes in as
+``evaluation_<F>_followers`` (with the command that produced it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MODELS = ROOT / "usv_formation" / "models"
+STAGES_6 = [
+    (5, "usv-formation train followers --algorithm {a} --followers 6 --obstacles 5 --steps 800000 --out {d}/stage1/{a}_6.pt",
+     "DAgger from F-ORCA on the senses (4 x 128 steps x 64 envs), then 800 k steps at 5 obstacles"),
+    (10, "usv-formation train followers --algorithm {a} --followers 6 --obstacles 10 --steps 1600000 --resume {d}/stage1/{a}_6.pt --out {d}/stage1/{a}_6.pt",
+     "resumed (weights, optimiser, counters) with 10 dynamic obstacles"),
+    (5, "usv-formation train followers --algorithm {a} --followers 6 --obstacles 5 --steps 2400000 --lr 1e-4 --resume {d}/stage3/{a}_6.pt --out {d}/stage3/{a}_6.pt",
+     "a copy of stage 2's checkpoint resumed at 5 obstacles with lr 1e-4 (actor and critic)"),
+]
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def stage_rows(history: list[dict]) -> list[tuple[int, float]]:
+    """(steps, wall_s) at the end of each stage: the history's rows, split where the obstacle count
+    changes and, for the last stage, at its end (wall_s is cumulative over resumes)."""
+    ends, prev = [], None
+    for i, r in enumerate(history):
+        if prev is not None and r["obstacles"] != prev["obstacles"]:
+            ends.append((prev["steps"], prev["wall_s"]))
+        prev = r
+    ends.append((history[-1]["steps"], history[-1]["wall_s"]))
+    return ends
+
+
+def ship(algo: str, train: Path, evals: Path | None) -> None:
+    reproduce = f"bash scripts/train_followers.sh {algo} out/followers_{algo}"
+    six = train / "stage3" / f"{algo}_6.pt"
+    hist = json.loads(six.with_suffix(".history.json").read_text())
+    ends = stage_rows(hist)
+    if len(ends) != 3:
+        raise SystemExit(f"{six}: expected 3 stages in its history, found {len(ends)}")
+    lineage, s0, w0 = [], 0, 0.0
+    for k, ((_, cmd, note), (steps, wall)) in enumerate(zip(STAGES_6, ends), start=1):
+        lineage.append({"stage": k, "command": cmd.format(a=algo, d=f"out/followers_{algo}"), "steps": steps - s0,
+                        "train_wall_s": round(wall - w0, 1), "note": note})
+        s0, w0 = steps, wall
+    models = {6: (six, lineage)}
+    for n in (2, 3, 4):
+        p = train / f"f{n}" / f"{algo}_{n}.pt"
+        side = json.loads(p.with_suffix(".json").read_text())
+        models[n] = (p, [{"stage": 1, "command": f"({algo}_6_followers, stages 1-3)",
+                          "note": "actor initialised from the 6-follower model"},
+                         {"stage": 2, "command": f"usv-formation train followers --algorithm {algo} --followers {n} "
+                                                 f"--obstacles 5 --steps 150000 --init out/followers_{algo}/stage3/{algo}_6.pt "
+                                                 f"--out out/followers_{algo}/f{n}/{algo}_{n}.pt",
+                          "steps": side["steps"], "train_wall_s": round(side["train_wall_s"], 1),
+                          "note": "150 k steps with n followers from the 6-follower actor"}])
+    for n, (src, lin) in models.items():
+        dst = MODELS / f"{algo}_{n}_followers.pt"
+        shutil.copyfile(src, dst)
+        if src.with_suffix(".history.json").exists():
+            shutil.copyfile(src.with_suffix(".history.json"), dst.with_suffix(".history.json"))
+        meta = json.loads(src.with_suffix(".json").read_text())
+        meta["observation"] = ("36 features per follower from its senses only (usv_formation/core/observations.py; "
+                               "ORCA's v_new from the own lidar returns, core/scan_orca.py)")
+        meta["lineage"] = lin
+        meta["reproduce"] = reproduce
+        meta["sha256"] = sha256(dst)
+        meta.pop("earlier_attempts", None)
+        ev = evals / f"new_{algo}_{n}.json" if evals else None
+        if ev is not None and ev.exists():
+            rows = json.loads(ev.read_text())
+            if any(Path(r["model"]).resolve() != src.resolve() for r in rows):
+                raise SystemExit(f"{ev} evaluated another model")
+            meta[f"evaluation_{n}_followers"] = {
+                "command": (f"usv-formation evaluate --policy {algo} --followers {n} --obstacles "
+                            f"{','.join(str(r['obstacles']) for r in rows)} --episodes {rows[0]['episodes']} "
+                            f"--seed {rows[0]['seed']} --model {src} --json {ev}"),
+                "note": f"evaluated on the training output before the copy (same sha256 {meta['sha256'][:12]})",
+                "deterministic": True, "leader": rows[0]["leader"],
+                "per_obstacle_count": {str(r["obstacles"]): {k: v for k, v in r.items()
+                                                             if k not in ("model", "policy", "episode_outcomes",
+                                                                          "episode_steps")} for r in rows}}
+        else:
+            meta.pop(f"evaluation_{n}_followers", None)
+        dst.with_suffix(".json").write_text(json.dumps(meta, indent=2))
+        print(f"shipped {dst} ({meta['sha256'][:12]})")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) not in (3, 4) or sys.argv[1] not in ("mha_mappo", "mappo"):
+        raise SystemExit(__doc__)
+    ship(sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3]) if len(sys.argv) == 4 else None)
