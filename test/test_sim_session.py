@@ -1,0 +1,133 @@
+"""``ros.sim_session``, the ROS-free half of sim_node: no rclpy, the parameter checks, and the
+lockstep / realtime bookkeeping driven by hand (no DDS, no timers: a fake io records the calls)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from usv_formation.ros.sim_session import PARAMETERS, SimConfigError, SimSession, check_config, check_value
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def NAMES(n):
+    return ["leader"] + [f"follower_{i}" for i in range(1, n + 1)]
+
+
+def _bad():
+    raise ValueError("not finite: nan")
+
+
+def test_loads_no_rclpy_and_no_message_package():
+    probe = ("import json, sys; import usv_formation.ros.sim_session; "
+             "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in "
+             "('rclpy', 'builtin_interfaces', 'rcl_interfaces') or m.split('.')[0].endswith('_msgs'))))")
+    run = subprocess.run([sys.executable, "-c", probe], cwd=str(REPO), capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-4000:]
+    assert json.loads(run.stdout.strip().splitlines()[-1]) == []
+
+
+class FakeIO:
+    def __init__(self):
+        self.calls: list[str] = []
+        self.logs: list[tuple[str, str]] = []
+
+    def publish_observation(self, record):
+        self.calls.append("obs" if record else "republish")
+
+    def publish_markers(self):
+        self.calls.append("markers")
+
+    def rearm_timer(self):
+        self.calls.append("arm")
+
+    def stop_timers(self):
+        self.calls.append("stop")
+
+    def log(self, level, text):
+        self.logs.append((level, text))
+
+
+def _config(**kw):
+    raw = {name: check_value(name, kw.get(name, spec[0])) for name, spec in PARAMETERS.items()}
+    return check_config(raw)
+
+
+def test_parameter_checks_name_the_parameter(tmp_path):
+    assert check_value("rate_hz", 20) == 20.0 and isinstance(check_value("rate_hz", 20), float)
+    for name, value, what in (("rate_hz", -1, "out of range"), ("seed", -3, "out of range"),
+                              ("lockstep_timeout_s", "x", "must be a number")):
+        with pytest.raises(SimConfigError, match=f"parameter '{name}'.*{what}"):
+            check_value(name, value)
+    for kw, what in (({"mode": "fast"}, "parameter 'mode'"), ({"dead_agent_policy": "x"}, "'dead_agent_policy'"),
+                     ({"scenario": "no_such_scenario"}, "parameter 'scenario'"),
+                     ({"record": str(tmp_path)}, "exists already")):
+        with pytest.raises(SimConfigError, match=what):
+            _config(**kw)
+    assert _config()["_scenario"].name == "triangle_static"
+
+
+def test_lockstep_answers_misses_dead_agents_and_stale_commands():
+    io = FakeIO()
+    sim = SimSession(_config(dead_after_misses=2, dead_agent_policy="stop"), io, NAMES)
+    sim.start()
+    assert io.calls == ["markers", "obs", "arm"] and sim.vessels == NAMES(3)
+    dt = sim.dt_ns
+    for i in range(4):
+        assert sim.total_steps == 0
+        sim.command(i, 0, lambda: (0.1, 2.0))
+    assert sim.total_steps == 1 and sim.now_ns == dt and io.calls[-2:] == ["obs", "arm"]
+    sim.command(0, 0, lambda: (0.0, 1.0))  # an answer to the old observation: stale
+    assert sim.n_stale == 1
+    sim.command(0, dt, lambda: (9.0, 9.0))  # clamped
+    assert sim.n_clamped == 1 and sim.cmd[0] == [sim.rudder_max, sim.speed_max]
+    sim.command(1, dt, _bad)  # rejected: still an answer
+    assert sim.n_rejected == 1 and sim.answered[1] and not sim.valid[1]
+    sim.command(2, dt, lambda: (0.0, 1.0))
+    assert sim.total_steps == 1  # follower_3 has not answered yet
+    sim._deadline = 0.0
+    sim.timeout()  # follower_3 misses step 1
+    assert sim.total_steps == 2 and sim.misses == [0, 0, 0, 1]
+    for i in range(3):
+        sim.command(i, 2 * dt, lambda: (0.0, 1.0))
+    sim._deadline = 0.0
+    sim.timeout()  # second miss in a row: dead
+    assert sim.status()["dead"] == ["follower_3"] and any("no longer waited for" in t for _, t in io.logs)
+    for i in range(3):
+        sim.command(i, 3 * dt, lambda: (0.0, 1.0))
+    assert sim.total_steps == 4 and sim.misses == [0, 0, 0, 3]  # not waited for, misses still counted
+    sim.command(3, 4 * dt, lambda: (0.0, 1.0))  # it answers again: active
+    assert sim.status()["dead"] == []
+    # at a timeout with nobody answering the world does not advance; the observation goes out again
+    n = sim.total_steps
+    for i in range(4):
+        sim.answered[i] = False
+    sim._deadline = 0.0
+    sim.timeout()
+    assert sim.total_steps == n and sim.waiting and io.calls[-1] == "republish"
+    ok, msg = sim.reset()
+    assert ok and msg == "episode 2 started with seed 1" and sim.k == 0 and sim.now_ns == (n + 1) * dt
+    sim.command(0, n * dt, lambda: (0.0, 1.0))  # late answer to the ended episode: dropped silently
+    assert sim.n_stale == 1
+
+
+def test_realtime_ticks_and_max_steps():
+    io = FakeIO()
+    sim = SimSession(_config(mode="realtime", max_steps=3), io, NAMES)
+    sim.start()
+    sim.command(0, 5, lambda: (0.0, 2.0))
+    sim.command(0, 4, lambda: (0.0, 2.0))  # older than its previous one: stale
+    assert sim.n_stale == 1
+    sim.tick()
+    assert sim.misses == [0, 1, 1, 1] and sim.total_steps == 1
+    sim.tick()
+    sim.tick()
+    assert sim.done and sim.exit_reason == "max_steps" and io.calls[-1] == "stop"
+    sim.tick()
+    assert sim.total_steps == 3
+    assert sim.status()["total_steps"] == 3 and sim.status()["mode"] == "realtime"
