@@ -1,14 +1,13 @@
 """``trainer_node``: G-PPO / (MHA-)MAPPO training on rollouts collected over ROS 2 topics.
 
-A thin adapter around :class:`usv_formation.learn.topic_rollouts.TopicRollouts` (learners, rewards,
-episodes, checkpoints, parameters: its docstring, and ``msg_docs/topics.md``, "trainer_node"). Per
-sim namespace it subscribes ``sim/status``, ``leader/goal``, each vessel's ``odom``, ``scan``,
-``joint_states`` (and ``formation/expected`` for the followers' algorithms), joins them by stamp,
-turns them into senses (:mod:`usv_formation.ros.senses`), answers with one ``<vessel>/cmd`` per
-vessel stamped like the observation and calls the sim's ``reset`` service. It publishes
-``trainer/checkpoint`` after each save; ``record``: a rosbag2 MCAP bag of every message received and
-sent (wall-clock stamps), closed on exit, SIGINT and SIGTERM. A bad parameter: exit status 2.
-Run: ``trainer_node --ros-args -p algorithm:=gppo -p "namespaces:=[/w1,/w2]" -p out:=runs/ros_gppo.pt``.
+A thin adapter around :class:`usv_formation.learn.topic_rollouts.TopicRollouts` (learners, rewards, episodes,
+checkpoints, parameters: its docstring, and ``msg_docs/topics.md``, "trainer_node"). Per sim namespace it
+subscribes ``sim/status``, ``leader/goal``, each vessel's ``odom``, ``scan``, ``joint_states`` (and
+``formation/expected`` for the followers' algorithms), joins them by stamp, turns them into senses
+(:mod:`usv_formation.ros.senses`), answers with one ``<vessel>/cmd`` per vessel stamped like the observation and
+calls the sim's ``reset`` service. It publishes ``trainer/checkpoint`` after each save; ``record``: a rosbag2
+MCAP bag of every message received and sent (wall-clock stamps), closed on exit, SIGINT and SIGTERM. A bad
+parameter: exit status 2. Run: ``trainer_node --ros-args -p algorithm:=gppo -p "namespaces:=[/w1,/w2]" -p out:=x.pt``.
 """
 
 from __future__ import annotations
@@ -24,7 +23,6 @@ from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState, LaserScan
@@ -38,13 +36,11 @@ from ..core.world import FormationParams
 from ..learn.topic_rollouts import (PARAMETERS, SimRollout, Step, TopicRollouts, TrainerConfigError, check_config,
                                     stack_followers)
 from . import convert
-from .node_common import CMD_QOS, LATCHED_QOS, OBS_QOS, ObservationMatcher, declare, parse_status, stamp_key
+from .node_common import CHECKPOINT_QOS, CMD_QOS, LATCHED_QOS, OBS_QOS, ObservationMatcher, declare, parse_status, stamp_key
 from .senses import follower_senses_from_msgs, leader_senses_from_msgs
 from .shutdown import StopRequest, single_numba_thread
 
 CHECKPOINT_TOPIC = "trainer/checkpoint"
-CHECKPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RESEND_AFTER_S = 3.0  # a repeated observation is answered again this long after the answer went out
 
 
@@ -240,7 +236,12 @@ class TrainerNode(Node):
         self.get_logger().info(f"checkpoint saved: {info['path']} ({info['steps']} steps); published on {self.t_ckpt}")
 
     def log(self, level: str, text: str, throttle: float = 0.0) -> None:
-        getattr(self.get_logger(), level)(text, **({"throttle_duration_sec": throttle} if throttle else {}))
+        # one call site per severity: rclpy refuses a call site whose severity changes between calls
+        kw = {"throttle_duration_sec": throttle} if throttle else {}
+        if level == "warning":
+            self.get_logger().warning(text, **kw)
+        else:
+            self.get_logger().info(text, **kw)
 
     def close(self) -> None:
         """Save what was learned, write the summary, close the recording (idempotent)."""
