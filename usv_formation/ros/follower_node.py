@@ -62,7 +62,7 @@ from ..core.senses import FollowerSenses
 from ..policies import FOLLOWER_POLICIES, FollowerContext, FollowerPolicy
 from . import convert
 from .node_common import (CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeTracker, ObservationMatcher, declare, join_sensed,
-                          load_common_params, load_scenario_param, parse_status, run_node)
+                          load_common_params, load_scenario_param, make_policy, parse_status, run_node)
 from .senses import follower_senses_from_msgs
 
 __all__ = ["FollowerNode", "follower_offset", "make_follower_policy", "main"]
@@ -92,21 +92,9 @@ def follower_offset(scenario: Scenario | None, follower_id: int, offset_distance
 
 
 def make_follower_policy(name: str, ctx: FollowerContext, node: Node | None = None, **options) -> FollowerPolicy:
-    """The registered policy ``name`` for one follower (``ctx`` of that follower alone); with a
-    ``node``, its class's ``options`` are declared as node parameters and passed on."""
-    if name not in FOLLOWER_POLICIES:
-        raise ParameterError(f"parameter 'policy': unknown follower policy {name!r}; "
-                             f"allowed: {FOLLOWER_POLICIES.names()}")
-    cls = FOLLOWER_POLICIES.get(name)
-    if node is not None:
-        for opt, (default, kind, text) in cls.options.items():
-            options[opt] = declare(node, opt, default, kind, text)
-    try:
-        return cls(ctx, 1, **options)
-    except ParameterError:
-        raise
-    except ValueError as e:
-        raise ParameterError(str(e)) from None
+    """The registered follower policy ``name`` for one follower (``ctx`` of that follower alone),
+    as :func:`usv_formation.ros.node_common.make_policy` builds it."""
+    return make_policy(FOLLOWER_POLICIES, name, ctx, node, **options)
 
 
 class FollowerNode(Node):

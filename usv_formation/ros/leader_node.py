@@ -79,27 +79,16 @@ from ..core.senses import LeaderSenses
 from ..policies import LEADER_POLICIES, LeaderContext, LeaderPolicy
 from . import convert
 from .node_common import (CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeTracker, ObservationMatcher, declare, join_sensed,
-                          load_common_params, load_scenario_param, parse_status, run_node, stamp_key)
+                          load_common_params, load_scenario_param, make_policy, parse_status, run_node, stamp_key)
 from .senses import leader_senses_from_msgs
 
 __all__ = ["LeaderNode", "make_leader_policy", "main"]
 
 
 def make_leader_policy(name: str, ctx: LeaderContext | None, node: Node | None = None, **options) -> LeaderPolicy:
-    """The registered leader policy ``name`` for one vessel; with a ``node``, its class's
-    ``options`` are declared as node parameters and passed on."""
-    if name not in LEADER_POLICIES:
-        raise ParameterError(f"parameter 'policy': unknown leader policy {name!r}; allowed: {LEADER_POLICIES.names()}")
-    cls = LEADER_POLICIES.get(name)
-    if node is not None:
-        for opt, (default, kind, text) in cls.options.items():
-            options[opt] = declare(node, opt, default, kind, text)
-    try:
-        return cls(ctx, 1, **options)
-    except ParameterError:
-        raise
-    except ValueError as e:
-        raise ParameterError(str(e)) from None
+    """The registered leader policy ``name`` for one vessel, as
+    :func:`usv_formation.ros.node_common.make_policy` builds it."""
+    return make_policy(LEADER_POLICIES, name, ctx, node, **options)
 
 
 class LeaderNode(Node):

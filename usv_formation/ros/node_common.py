@@ -194,6 +194,24 @@ def check_model_file(path: str, what: str, hint: str = "") -> Path:
     return p
 
 
+def make_policy(registry, name: str, ctx, node: Node | None = None, **options):
+    """The policy ``name`` of ``registry`` (leader or follower) for one vessel (``ctx`` that vessel's
+    context); with a ``node``, its class's ``options`` are declared as node parameters and passed on.
+    An unknown name or a bad option is a :class:`ParameterError` naming the parameter."""
+    if name not in registry:
+        raise ParameterError(f"parameter 'policy': unknown {registry.role} policy {name!r}; allowed: {registry.names()}")
+    cls = registry.get(name)
+    if node is not None:
+        for opt, (default, kind, text) in cls.options.items():
+            options[opt] = declare(node, opt, default, kind, text)
+    try:
+        return cls(ctx, 1, **options)
+    except ParameterError:
+        raise
+    except ValueError as e:
+        raise ParameterError(str(e)) from None
+
+
 def run_node(node_factory: Callable[[], Node], name: str, args=None) -> int:
     """Init rclpy, build the node, spin until Ctrl-C / shutdown; a :class:`ParameterError` while
     building it is reported on stderr, naming the parameter, and gives exit status 2."""
