@@ -209,3 +209,18 @@ def check_finite_array(name: str, arr: np.ndarray) -> None:
         raise ValueError(
             f"{name} must be finite; got {arr[first]!r} at index {first} ({len(bad)} non-finite entries)"
         )
+
+
+def check_new_directory(name: str, value: str, error=None):
+    """A recording's directory, parameter ``name`` = ``value``: it must not exist yet (a recording
+    never overwrites) and its parent must. Raises ``error`` (default :class:`ParameterError`)
+    naming the parameter; returns the expanded path."""
+    error = error or ParameterError
+    p = Path(value).expanduser()
+    if p.exists():
+        raise error(f"parameter {name!r} = {value!r}: the directory exists already; a recording never "
+                    "overwrites, give a new directory")
+    if not p.parent.is_dir():
+        raise error(f"parameter {name!r} = {value!r}: parent directory {str(p.parent)!r} does not exist")
+    return p
+

@@ -146,7 +146,7 @@ from ..core.guidance import wrap_angle
 from ..core.gym_env import unit_to_command
 from ..core.lidar import N_BEAMS
 from ..core.observations import FOLLOWER_OBS, LEADER_OBS, FollowerFeatureConfig, follower_features, leader_features
-from ..core.params import ParameterError
+from ..core.params import ParameterError, check_new_directory
 from ..core.scenario import Scenario, load_scenario
 from ..core.senses import FollowerSenses, LeaderSenses
 from ..policies.base import FollowerContext, LeaderContext
@@ -250,13 +250,7 @@ def check_config(c: dict) -> dict:
         raise TrainerConfigError(f"parameter 'out' = {str(out)!r}: cannot create its directory: {exc}") from None
     c["out"] = out.resolve()
     if c["record"]:
-        p = Path(c["record"]).expanduser()
-        if p.exists():
-            raise TrainerConfigError(f"parameter 'record' = {c['record']!r}: the directory exists already; a "
-                                     "recording never overwrites, give a new directory")
-        if not p.parent.is_dir():
-            raise TrainerConfigError(f"parameter 'record' = {c['record']!r}: parent directory {str(p.parent)!r} "
-                                     "does not exist")
+        check_new_directory("record", c["record"], TrainerConfigError)
     for name in ("leader_model", "init"):
         if c[name] and not Path(c[name]).expanduser().is_file():
             raise TrainerConfigError(f"parameter {name!r} = {c[name]!r}: no such file")

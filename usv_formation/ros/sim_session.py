@@ -60,13 +60,13 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 from typing import Callable, Protocol
 
 import numpy as np
 
 from ..core.disturbance import DisturbanceParams
 from ..core.rewards import load_reward_params
+from ..core.params import check_new_directory
 from ..core.scenario import Scenario, load_scenario
 from ..core.world import World
 
@@ -138,13 +138,7 @@ def check_config(cfg: dict) -> dict:
     except Exception as exc:
         raise SimConfigError(f"parameter 'scenario' = {cfg['scenario']!r}: {exc}") from None
     if cfg["record"]:
-        p = Path(cfg["record"]).expanduser()
-        if p.exists():
-            raise SimConfigError(f"parameter 'record' = {cfg['record']!r}: the directory exists already; "
-                                 "a recording never overwrites, give a new directory")
-        if not p.parent.is_dir():
-            raise SimConfigError(f"parameter 'record' = {cfg['record']!r}: parent directory {str(p.parent)!r} "
-                                 "does not exist")
+        check_new_directory("record", cfg["record"], SimConfigError)
     return cfg
 
 
