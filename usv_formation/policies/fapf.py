@@ -46,19 +46,14 @@ import numpy as np
 
 from ..core.guidance import SteeringParams, forca_command
 from ..core.lidar import beam_angles
-from ..core.params import ParameterError, check_range, get_float, get_section, load_ros_params, params_dir
+from ..core.params import check_range, get_float
 from ..core.scan_orca import place_from_leader
 from ..core.senses import BEAM_ANGLES, FollowerSenses
+from .apf import BASELINE_PARAMS_OPTION, load_baseline_params, load_baseline_section
 from .base import FollowerContext, FollowerPolicy
 from .registry import register_follower_policy
 
-__all__ = ["FAPFParams", "fapf_repulsion", "fapf_velocity", "fapf_command", "FAPFPolicy", "load_baseline_section"]
-
-
-def load_baseline_section(section: str, path: str | Path | None = None):
-    """The mapping ``section`` of ``params/baselines.yaml`` (or of the file ``path``)."""
-    p = load_ros_params(Path(path) if path else params_dir() / "baselines.yaml")
-    return get_section(p, section)
+__all__ = ["FAPFParams", "fapf_repulsion", "fapf_velocity", "fapf_command", "FAPFPolicy"]
 
 
 @dataclass(frozen=True)
@@ -141,17 +136,12 @@ class FAPFPolicy(FollowerPolicy):
     ``params``: an :class:`FAPFParams`, or ``baseline_params``: a parameter file (default the
     shipped ``params/baselines.yaml``, section ``fapf``)."""
 
-    options = {"baseline_params": ("", str, "classical baselines' parameter file (default: shipped params/baselines.yaml)")}
+    options = {"baseline_params": BASELINE_PARAMS_OPTION}
 
     def __init__(self, ctx: FollowerContext, n_envs: int = 1, *, params: FAPFParams | None = None,
                  baseline_params: str = "", **_ignored):
-        if params is None:
-            try:
-                params = FAPFParams.from_file(baseline_params or None)
-            except ParameterError as e:
-                raise ParameterError(f"parameter 'baseline_params': {e}") from None
         self.ctx = ctx
-        self.params = params
+        self.params = load_baseline_params(FAPFParams, params, baseline_params)
         self.steering = ctx.steering
         self.last: dict | None = None
 
