@@ -140,11 +140,17 @@ class LeaderTask(_Task):
 
 
 class FormationTask(_Task):
-    """Followers keeping formation behind a leader driven by ``leader_controller``."""
+    """Followers keeping formation behind a leader driven by ``leader_controller``.
+
+    ``observations=False``: :meth:`reset` and :meth:`step` return ``None`` for the observation
+    (and no ``final_observation``) instead of building the 36 features, ORCA on every follower's
+    lidar included, each step: for drivers that act on the senses themselves (the policy layer's
+    followers, ``usv-formation evaluate``); :meth:`observe` still builds them on demand."""
 
     def __init__(self, scenario: str | Scenario = "random_arena", n_envs: int = 1, *, seed: int = 0,
                  overrides=None, reward_params: FollowerRewardParams | None = None, auto_reset: bool = True,
-                 leader_controller: Callable[[World], np.ndarray] | None = None, disturbance: str | None = None):
+                 leader_controller: Callable[[World], np.ndarray] | None = None, disturbance: str | None = None,
+                 observations: bool = True):
         sc = self._scenario(scenario, overrides)
         self.world = World(sc, n_envs, with_followers=True, seed=seed, disturbance=disturbance)
         self.rp = reward_params or load_reward_params()[1]
@@ -155,6 +161,7 @@ class FormationTask(_Task):
         self.lengths = np.zeros(n_envs, dtype=np.int64)
         self.leader_reached = np.zeros(n_envs, dtype=bool)
         self.feature_config = FollowerFeatureConfig.from_world(self.world, self.rp.emergency_distance)
+        self.observations = bool(observations)
         self._update_reached()
 
     def _update_reached(self):
@@ -179,7 +186,7 @@ class FormationTask(_Task):
         self.lengths[m] = 0
         self.leader_reached[m] = False
         self._update_reached()
-        return self.observe()
+        return self.observe() if self.observations else None
 
     def step(self, actions):
         w = self.world
@@ -212,8 +219,9 @@ class FormationTask(_Task):
                 "reward_terms": parts, "done_mask": done, "formation_error": o["formation_error"].copy(),
                 "episode_return": np.where(done[:, None], self.returns, np.nan),
                 "episode_length": np.where(done, self.lengths, 0), "episode_time": np.where(done, w.t, np.nan)}
-        obs = self.observe()
+        obs = self.observe() if self.observations else None
         if self.auto_reset and done.any():
-            info["final_observation"] = obs.copy()
+            if obs is not None:
+                info["final_observation"] = obs.copy()
             obs = self.reset(env_mask=done)
         return obs, reward, terminated, truncated, info

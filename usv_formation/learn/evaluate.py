@@ -85,25 +85,25 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     follower within d_e^2 of its place, with no collision (docs/environments.md)."""
     from types import SimpleNamespace
 
+    from ..policies import FOLLOWER_POLICIES as REGISTRY, FollowerContext
+    from ..policies.engine import EngineFollowers
     from .mappo import make_formation_task
 
     if policy not in FOLLOWER_POLICIES:
         raise ValueError(f"policy {policy!r} is unknown; allowed: {list(FOLLOWER_POLICIES)}")
     cfg = SimpleNamespace(reward_overrides={}, scenario=scenario, n_dynamic_obstacles=obstacles, layout=layout,
                           n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "")
-    task = make_formation_task(cfg, episodes, seed, auto_reset=False)
-    obs = task.reset(seeds=seed + np.arange(episodes))
-    from ..core.senses import follower_senses
-    from ..policies import FOLLOWER_POLICIES as REGISTRY, FollowerContext
-
+    # every follower policy acts on the senses (as in its node): the task's own features would go unused
+    task = make_formation_task(cfg, episodes, seed, auto_reset=False, observations=False)
+    task.reset(seeds=seed + np.arange(episodes))
     if policy in ("mha_mappo", "mappo") and not model:
         raise ValueError(f"policy {policy!r} needs --model PATH (a .pt with its .json sidecar)")
     options = {"model": model} if model else {}
     if policy == "fapf" and baseline_params is not None:  # an FAPFParams (the tuning script's grid points)
         options["params"] = baseline_params
     # the policy the nodes run, on the senses the nodes receive
-    follow = REGISTRY.get(policy)(FollowerContext.from_world(task.world), episodes, **options)
-    act = lambda task, obs: follow.act(follower_senses(task.world))  # noqa: E731
+    follow = EngineFollowers(REGISTRY.get(policy)(FollowerContext.from_world(task.world), episodes, **options),
+                             task.world)
     done = np.zeros(episodes, dtype=bool)
     success = np.zeros(episodes, dtype=bool)
     collision = np.zeros(episodes, dtype=bool)
@@ -115,7 +115,7 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     steps = np.zeros(episodes, dtype=np.int64)
     max_steps = int(np.ceil(task.world.scenario.duration / task.world.dt)) + 1
     for _ in range(max_steps):
-        obs, rew, term, trunc, info = task.step(act(task, obs))
+        _, rew, term, trunc, info = task.step(follow())
         live = ~done
         steps[live] += 1
         ret[live] += rew[live].mean(axis=-1)
