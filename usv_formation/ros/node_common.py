@@ -212,9 +212,10 @@ def make_policy(registry, name: str, ctx, node: Node | None = None, **options):
         raise ParameterError(str(e)) from None
 
 
-def run_node(node_factory: Callable[[], Node], name: str, args=None) -> int:
-    """Init rclpy, build the node, spin until Ctrl-C / shutdown; a :class:`ParameterError` while
-    building it is reported on stderr, naming the parameter, and gives exit status 2."""
+def run_node(node_factory: Callable[[], Node], name: str, args=None, run: Callable[[Node], None] = rclpy.spin) -> int:
+    """Init rclpy, build the node, ``run`` it (spin, by default) until it returns or Ctrl-C /
+    shutdown; a :class:`ParameterError` while building it is reported on stderr, naming the
+    parameter, and gives exit status 2."""
     rclpy.init(args=args)
     node = None
     try:
@@ -223,7 +224,7 @@ def run_node(node_factory: Callable[[], Node], name: str, args=None) -> int:
         except ParameterError as e:
             print(f"{name}: {e}", file=sys.stderr, flush=True)
             return 2
-        rclpy.spin(node)
+        run(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

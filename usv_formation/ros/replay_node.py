@@ -34,9 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -44,6 +42,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 
 from ..core.params import ParameterError
 from .bag_reader import BagError, open_bag
+from .node_common import run_node
 
 __all__ = ["ReplayNode", "message_class", "main"]
 
@@ -206,24 +205,7 @@ class ReplayNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        try:
-            node = ReplayNode()
-        except ParameterError as e:
-            print(f"replay_node: {e}", file=sys.stderr, flush=True)
-            code = 2
-        else:
-            node.play()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    sys.exit(code)
+    sys.exit(run_node(ReplayNode, "replay_node", args, run=lambda node: node.play()))
 
 
 if __name__ == "__main__":
