@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from ros_domains import module_domain
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -24,7 +25,7 @@ def _domain_id() -> int:
 def _test_domain(request) -> int:
     """The test module's own ``DOMAIN`` if it sets one (modules that run at the same time keep
     apart), else this run's."""
-    return int(getattr(request.module, "DOMAIN", _domain_id()))
+    return int(getattr(request.module, "DOMAIN", module_domain(_domain_id())))
 
 
 @pytest.fixture

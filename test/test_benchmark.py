@@ -4,6 +4,7 @@ One smoke run (a few minutes on two cores: tiny training, 3 episodes per Fig. 9 
 three scripted scenarios as ROS processes for 25 s of simulated time each) is shared by the
 tests of this module."""
 
+from ros_domains import module_domain  # noqa: E402  (test/ is on sys.path)
 import csv
 import json
 import math
@@ -15,7 +16,7 @@ import pytest
 from usv_formation.analysis import benchmark as bm
 from usv_formation.cli import main
 
-DOMAIN = 74  # this module's own ROS_DOMAIN_ID (conftest's fixtures follow it)
+DOMAIN = module_domain(74)  # this module's own ROS_DOMAIN_ID (conftest's fixtures follow it)
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,7 @@ misses are checked to be zero.
 
 from __future__ import annotations
 
+from ros_domains import module_domain  # noqa: E402  (test/ is on sys.path)
 import json
 
 import pytest
@@ -26,7 +27,7 @@ from usv_formation.learn.evaluate import evaluate_followers  # noqa: E402
 from usv_formation.policies.checkpoints import shipped_follower_model  # noqa: E402
 from usv_formation.ros.bag_reader import read_bag  # noqa: E402
 
-DOMAIN = 45  # this module's own ROS_DOMAIN_ID (conftest's fixtures follow it)
+DOMAIN = module_domain(45)  # this module's own ROS_DOMAIN_ID (conftest's fixtures follow it)
 PROCESS_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 SEEDS = [5001, 5002, 5003, 5004, 5005, 5006, 5007, 5008]
 

@@ -5,6 +5,7 @@ the bag alone."""
 
 from __future__ import annotations
 
+from ros_domains import module_domain  # noqa: E402  (test/ is on sys.path)
 import json
 import math
 import os
@@ -21,7 +22,7 @@ from usv_formation.core.params import ParameterError
 from usv_formation.core.route import RouteTracker, scenario_route
 from usv_formation.core.scenario import load_scenario
 
-DOMAIN = 43
+DOMAIN = module_domain(43)
 ROOT = Path(__file__).resolve().parents[1]
 KN = 1852.0 / 3600.0
 

@@ -9,6 +9,7 @@ with the core law's command for those messages.
 
 from __future__ import annotations
 
+from ros_domains import module_domain  # noqa: E402  (test/ is on sys.path)
 import math
 import time
 
@@ -58,7 +59,7 @@ from usv_formation.ros.leader_node import make_leader_policy  # noqa: E402
 from usv_formation.ros.node_common import CMD_QOS, LATCHED_QOS, OBS_QOS  # noqa: E402
 from usv_formation.ros.senses import leader_senses_from_msgs  # noqa: E402
 
-DOMAIN = 72
+DOMAIN = module_domain(72)
 PROCESS_ENV = {"NUMBA_NUM_THREADS": "1"}
 BEAMS = np.arange(convert.N_BEAMS) * convert.ANGLE_INCREMENT  # the node's angles, from the LaserScan layout
 FP = FormationParams.from_file()

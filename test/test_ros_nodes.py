@@ -7,6 +7,7 @@ host. Every process is ended at teardown, also on failure.
 
 from __future__ import annotations
 
+from ros_domains import module_domain  # noqa: E402  (test/ is on sys.path)
 import json
 import math
 import os
@@ -49,7 +50,7 @@ from usv_formation.ros.leader_node import make_leader_policy  # noqa: E402
 from usv_formation.ros.node_common import (  # noqa: E402
     CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeTracker, ObservationMatcher)
 
-DOMAIN = 61 + os.getpid() % 20  # this module's own range (61..80)
+DOMAIN = module_domain(61 + os.getpid() % 20)  # this module's own range (61..80)
 BEAMS = np.arange(convert.N_BEAMS) * convert.ANGLE_INCREMENT
 STEER = SteeringParams.from_params(FormationParams.from_file(), VesselParams.from_file())
 

@@ -10,6 +10,7 @@ GRU like the trained one; what it steers like does not matter here).
 
 from __future__ import annotations
 
+from ros_domains import module_domain  # noqa: E402  (test/ is on sys.path)
 import json
 import math
 import os
@@ -45,7 +46,7 @@ from usv_formation.ros.senses import follower_senses_from_msgs, leader_senses_fr
 from usv_formation.core.observations import RUDDER_NORM, assemble_follower_features  # noqa: E402
 from usv_formation.policies.engine import engine_followers  # noqa: E402
 
-DOMAIN = 81 + os.getpid() % 20  # this module's own range (81..100)
+DOMAIN = module_domain(81 + os.getpid() % 20)  # this module's own range (81..100)
 PROCESS_ENV = {"NUMBA_NUM_THREADS": "1"}  # for the processes the tests start (conftest ros_env)
 REPO = Path(__file__).resolve().parents[1]
 LEADER_MODEL = shipped_model("gppo_leader.pt")

@@ -7,6 +7,7 @@ talks to it from an in-test rclpy agent on the same domain.
 
 from __future__ import annotations
 
+from ros_domains import module_domain  # noqa: E402  (test/ is on sys.path)
 import json
 import math
 import os
@@ -41,7 +42,7 @@ QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
 @pytest.fixture(autouse=True)
 def _domain(ros_env, monkeypatch):
     """This file's DDS domains: 40..60, so that it can run beside other ROS test files."""
-    ros_env["ROS_DOMAIN_ID"] = str(40 + os.getpid() % 21)
+    ros_env["ROS_DOMAIN_ID"] = str(module_domain(40 + os.getpid() % 21))
     monkeypatch.setenv("ROS_DOMAIN_ID", ros_env["ROS_DOMAIN_ID"])
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)

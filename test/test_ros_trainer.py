@@ -9,6 +9,7 @@ in-process leader task computes from the world.
 
 from __future__ import annotations
 
+from ros_domains import module_domain  # noqa: E402  (test/ is on sys.path)
 import json
 import os
 from pathlib import Path
@@ -35,7 +36,7 @@ from usv_formation.ros.bag_reader import read_bag  # noqa: E402
 from usv_formation.ros.senses import leader_senses_from_msgs  # noqa: E402
 from usv_formation.ros.trainer_node import CHECKPOINT_QOS  # noqa: E402
 
-DOMAIN = 215 + os.getpid() % 18  # this module's own range (215..232, valid ROS 2 domain ids on Linux)
+DOMAIN = module_domain(215 + os.getpid() % 18)  # this module's own range (215..232, valid ROS 2 domain ids on Linux)
 PROCESS_ENV = {"NUMBA_NUM_THREADS": "1"}  # for the processes the tests start (conftest ros_env)
 SIM = "usv_formation.ros.sim_node"
 TRAINER = "usv_formation.ros.trainer_node"

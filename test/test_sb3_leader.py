@@ -5,6 +5,7 @@ started (the node policies run in-process)."""
 
 from __future__ import annotations
 
+from ros_domains import module_domain  # noqa: E402  (test/ is on sys.path)
 import json
 import math
 from dataclasses import replace
@@ -22,7 +23,7 @@ from usv_formation.policies.checkpoints import SB3LeaderNet, shipped_model  # no
 from usv_formation.learn.sb3_leader import (DEFAULT_REWARD_OVERRIDES, make_leader_vec_env,  # noqa: E402
                                             train_sb3_leader)
 
-DOMAIN = 73  # no ROS process is started here; set for the conftest fixtures all the same
+DOMAIN = module_domain(73)  # no ROS process is started here; set for the conftest fixtures all the same
 HISTORY_KEYS = {"steps", "wall_s", "obstacles", "episodes", "success_rate", "collision_rate", "return", "time"}
 
 
