@@ -74,15 +74,63 @@ def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 1
 
 FOLLOWER_POLICIES = ("mha_mappo", "mappo", "forca", "fapf")
 
+FAILURE_KINDS = ("leader_collision", "follower_obstacle_slow", "follower_obstacle_underway",
+                 "follower_follower", "timeout_leader_short", "timeout_unformed")
+
+
+def classify_failure(world, e: int, seed: int, step: int, slow_speed: float = 0.5,
+                     leader_reached: bool | None = None) -> dict:
+    """Which vessel failed formation episode ``e`` of ``world`` (at its last step) and how.
+
+    Collisions, in this order (the first that holds names the episode):
+    ``leader_collision`` (the leader's hull within the vessel radius of an obstacle, ship or
+    coast); ``follower_obstacle_slow`` / ``follower_obstacle_underway`` (a follower within the
+    vessel radius of an obstacle, ship or coast, at a speed below / at least ``slow_speed``);
+    ``follower_follower`` (a follower's hull touched only by another USV). Timeouts:
+    ``timeout_leader_short`` (the leader never reached its goal; ``leader_reached``: whether it
+    ever did, e.g. the formation task's flag, else judged from its final distance) or ``timeout_unformed`` (it did,
+    but a follower was not within d_e^2 of its place). Every record carries each follower's
+    final distance to its place (m) and speed (m/s), and the worst of them."""
+    o = world.obs
+    r = world.fp.vessel_radius
+    collided = o["collided"][e]
+    rec = {"seed": seed, "step": step, "t": float(world.t[e])}
+    err = o["follower_error"][e] if world.n_followers else np.zeros(0)
+    speed = o["speed"][e, 1:]
+    rec["follower_error_m"] = [round(float(x), 3) for x in err]
+    rec["follower_speed_mps"] = [round(float(x), 3) for x in speed]
+    if collided.any():
+        rec["outcome"] = "collision"
+        if collided[0]:
+            rec.update(kind="leader_collision", vessel=0, speed_mps=float(o["speed"][e, 0]))
+            return rec
+        k = int(np.flatnonzero(collided[1:])[0])
+        obstacle_hit = o["follower_obstacle_clearance"][e, k] < r
+        kind = ("follower_obstacle_slow" if speed[k] < slow_speed else "follower_obstacle_underway") \
+            if obstacle_hit else "follower_follower"
+        rec.update(kind=kind, vessel=k + 1, speed_mps=float(speed[k]))
+        return rec
+    rec["outcome"] = "timeout"
+    leader_home = bool(o["leader_goal_distance"][e] < world.scenario.goal_radius) if leader_reached is None \
+        else bool(leader_reached)
+    k = int(np.argmax(err))
+    rec.update(kind="timeout_unformed" if leader_home else "timeout_leader_short", vessel=k + 1,
+               leader_goal_distance_m=float(o["leader_goal_distance"][e]), worst_error_m=float(err[k]),
+               worst_speed_mps=float(speed[k]))
+    return rec
+
 
 def evaluate_followers(policy: str, *, model: str | None = None, n_followers: int = 6, obstacles: int = 10,
                        episodes: int = 500, seed: int = 10_000, leader: str = "gppo", leader_model: str | None = None,
                        layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena",
-                       baseline_params=None) -> dict:
+                       baseline_params=None, slow_speed: float = 0.5) -> dict:
     """Run ``episodes`` formation episodes (episode k on seed + k) with the followers driven by
     ``policy`` ('mha_mappo' / 'mappo' with ``model``, or 'forca', 'fapf') behind the ``leader``
     ('gppo': the shipped or given G-PPO model; 'los'). Success: the leader at its goal and every
-    follower within d_e^2 of its place, with no collision (docs/environments.md)."""
+    follower within d_e^2 of its place, with no collision (docs/environments.md).
+
+    ``failures``: one record per failed episode (:func:`classify_failure`; ``slow_speed`` m/s
+    separates a follower hit while nearly stopped from one hit under way)."""
     from types import SimpleNamespace
 
     from ..policies import FOLLOWER_POLICIES as REGISTRY, FollowerContext
@@ -114,6 +162,7 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     n_live = np.zeros(episodes)
     steps = np.zeros(episodes, dtype=np.int64)
     max_steps = int(np.ceil(task.world.scenario.duration / task.world.dt)) + 1
+    failures: list[dict] = []
     for _ in range(max_steps):
         _, rew, term, trunc, info = task.step(follow())
         live = ~done
@@ -122,6 +171,9 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
         err_sum[live] += info["formation_error"][live] if np.ndim(info["formation_error"]) == 1 else info["formation_error"][live].mean(axis=-1)
         n_live[live] += 1
         new = (term | trunc) & live
+        for e in np.flatnonzero(new & ~info["success"]):
+            failures.append(classify_failure(task.world, int(e), seed + int(e), int(steps[e]), slow_speed,
+                                             bool(task.leader_reached[e])))
         success |= new & info["success"]
         collision |= new & info["collision"]
         follower_collision |= new & info["follower_collision"].any(axis=-1)
@@ -136,4 +188,4 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
             "navigation_time_s": float(np.nanmean(np.where(success, t_end, np.nan))) if success.any() else None,
             "average_reward": float(ret.mean()), "mean_formation_error_m": float(np.mean(err_sum / np.maximum(n_live, 1))),
             "episode_outcomes": np.where(success, "success", np.where(collision, "collision", "timeout")).tolist(),
-            "episode_steps": steps.tolist()}
+            "episode_steps": steps.tolist(), "failures": failures}
