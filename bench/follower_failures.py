@@ -52,6 +52,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=700_000, help="episode k runs on seed + k (fresh: not a training seed)")
     ap.add_argument("--leader", default="gppo", choices=("gppo", "los"))
     ap.add_argument("--slow-speed", type=float, default=0.5, help="m/s below which a follower counts as slow")
+    ap.add_argument("--disturbance", choices=("calm", "verification"), default=None,
+                    help="wind and waves (default: the scenario's, calm)")
     ap.add_argument("--json", default=None, help="write the table and every failure record here")
     a = ap.parse_args(argv)
     model = a.model
@@ -63,9 +65,10 @@ def main(argv=None) -> int:
            "cells": []}
     for n_obs in [int(x) for x in a.obstacles.split(",")]:
         res = evaluate_followers(a.policy, model=model, n_followers=a.followers, obstacles=n_obs, episodes=a.episodes,
-                                 seed=a.seed, leader=a.leader, slow_speed=a.slow_speed)
+                                 seed=a.seed, leader=a.leader, slow_speed=a.slow_speed,
+                                 disturbance=a.disturbance)
         rows = table(res)
-        print(f"\n{a.policy}, {a.followers} followers, {n_obs} obstacles, {a.episodes} episodes from seed {a.seed}: "
+        print(f"\n{a.policy}, {a.followers} followers, {n_obs} obstacles, {res['disturbance']}, {a.episodes} episodes from seed {a.seed}: "
               f"success {res['success_rate']:.3f}")
         print(f"  {'kind':28s} {'rate':>6s}  details")
         for kind, row in rows.items():
@@ -73,7 +76,8 @@ def main(argv=None) -> int:
             print(f"  {kind:28s} {row['rate']:6.3f}  {det if row['count'] else ''}")
         out["cells"].append({"obstacles": n_obs, "success_rate": res["success_rate"], "table": rows,
                              "failures": res["failures"], "model": model, "policy": a.policy,
-                             "followers": a.followers, "episodes": a.episodes, "seed": a.seed})
+                             "followers": a.followers, "episodes": a.episodes, "seed": a.seed,
+                             "disturbance": res["disturbance"]})
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -184,12 +184,13 @@ def _cmd_evaluate(args) -> int:
     for n in _obstacle_list(args.obstacles):
         if args.policy in FOLLOWER_POLICIES:
             model = args.model
-            if model is None and args.policy not in ("forca", "fapf"):  # the classical ones have none
+            if model is None and args.policy not in ("forca", "fapf", "mpc"):  # the model-free ones have none
                 from .policies.checkpoints import shipped_follower_model
 
                 model = str(shipped_follower_model(args.followers, args.policy))
             r = evaluate_followers(args.policy, model=model, n_followers=args.followers, obstacles=n,
-                                   episodes=args.episodes, seed=args.seed, leader=args.leader)
+                                   episodes=args.episodes, seed=args.seed, leader=args.leader,
+                                   disturbance=args.disturbance)
             label = f"{args.policy} x{args.followers}"
         else:
             model = args.model
@@ -197,12 +198,13 @@ def _cmd_evaluate(args) -> int:
                 from .policies.checkpoints import shipped_model
 
                 model = str(shipped_model(LEARNED_LEADERS[args.policy]))
-            r = evaluate_leader(args.policy, model=model, obstacles=n, episodes=args.episodes, seed=args.seed)
+            r = evaluate_leader(args.policy, model=model, obstacles=n, episodes=args.episodes, seed=args.seed,
+                                disturbance=args.disturbance)
             label = args.policy
         rows.append(r)
         nav = "-" if r["navigation_time_s"] is None else f"{r['navigation_time_s']:.1f} s"
         extra = f"  formation error {r['mean_formation_error_m']:.2f} m" if "mean_formation_error_m" in r else ""
-        print(f"{label:5s} obstacles {n:2d}: success {r['success_rate']:.3f}  collisions {r['collision_rate']:.3f}"
+        print(f"{label:5s} {r['disturbance']} obstacles {n:2d}: success {r['success_rate']:.3f}  collisions {r['collision_rate']:.3f}"
               f"  timeouts {r['timeout_rate']:.3f}  navigation time {nav}  average reward {r['average_reward']:.1f}{extra}",
               flush=True)
     if args.json:
@@ -216,6 +218,8 @@ def _cmd_evaluate(args) -> int:
         meta = json.loads(side.read_text())
         alone = args.policy in LEARNED_LEADERS  # a leader evaluated on its own
         key = "evaluation" if alone else f"evaluation_{args.followers}_followers"
+        if rows[0].get("disturbance") not in (None, "calm"):
+            key += "_" + rows[0]["disturbance"]
         meta[key] = {"command": "usv-formation " + " ".join(sys.argv[1:]) if argv_is_cli() else None,
                      "deterministic": True, "leader": None if alone else args.leader,
                      "code_version": code_version(),
@@ -383,8 +387,8 @@ def main(argv=None) -> int:
     t.add_argument("--out", default=None, help="checkpoint path (default out/<algorithm>...pt)")
     t.set_defaults(func=_cmd_train)
     ev = sub.add_parser("evaluate", help="success rate, navigation time, reward, collisions on fresh seeds")
-    ev.add_argument("--policy", choices=["gppo", "los", "sac", "ddpg", "apf", "dwa", "mha_mappo", "mappo", "forca", "fapf"],
-                    required=True, help="leader: gppo, los, sac, ddpg, apf, dwa; followers: mha_mappo, mappo, forca, fapf")
+    ev.add_argument("--policy", choices=["gppo", "los", "sac", "ddpg", "apf", "dwa", "mha_mappo", "mappo", "forca", "fapf", "mpc"],
+                    required=True, help="leader: gppo, los, sac, ddpg, apf, dwa; followers: mha_mappo, mappo, forca, fapf, mpc")
     ev.add_argument("--model", default=None,
                     help="checkpoint (.pt, or .zip for sac/ddpg, with its .json sidecar); default: the shipped one")
     ev.add_argument("--followers", type=int, default=6, help="followers: number of followers")
@@ -392,6 +396,9 @@ def main(argv=None) -> int:
     ev.add_argument("--obstacles", default="10", help="N, a list '1,5,10' or a range '1-10'")
     ev.add_argument("--episodes", type=int, default=500)
     ev.add_argument("--seed", type=int, default=10_000, help="episode k uses seed + k")
+    ev.add_argument("--disturbance", choices=["calm", "verification"], default=None,
+                    help="wind and waves of params/disturbance.yaml (default: the scenario's, calm; "
+                         "'verification' is the paper's verification sea)")
     ev.add_argument("--json", default=None)
     ev.add_argument("--record-in-sidecar", action="store_true",
                     help="write the figures (and this command) into the model's JSON sidecar")

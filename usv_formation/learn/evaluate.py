@@ -19,7 +19,8 @@ SB3_LEADER_POLICIES = ("sac", "ddpg")  # stable-baselines3 baselines (usv_format
 
 
 def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 10, episodes: int = 500,
-                    seed: int = 10_000, scenario: str = "random_arena", baseline_params=None) -> dict:
+                    seed: int = 10_000, scenario: str = "random_arena", baseline_params=None,
+                    disturbance: str | None = None) -> dict:
     """Run ``episodes`` episodes of ``policy`` ('gppo' with ``model``, 'sac' / 'ddpg' with ``model``
     or the shipped one, or 'los', 'apf', 'dwa').
 
@@ -28,7 +29,8 @@ def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 1
     (:meth:`~usv_formation.policies.leaders.LearnedLeaderPolicy.for_leader_task`: the network's
     raw commands, up to 5 m/s, no slow-down or hold). ``baseline_params``: an ``APFParams`` /
     ``DWAParams`` for 'apf' / 'dwa' (default: the shipped ``params/baselines.yaml``; the tuning
-    script passes its grid points)."""
+    script passes its grid points). ``disturbance``: a set of ``params/disturbance.yaml``
+    ('calm', 'verification'); default the scenario's (calm)."""
     from ..policies import LEADER_POLICIES, LeaderContext
     from ..policies.leaders import LearnedLeaderPolicy
 
@@ -36,7 +38,8 @@ def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 1
         raise ValueError(f"policy {policy!r} is unknown; allowed: {list(LEADER_EVAL_POLICIES)}")
     if policy == "gppo" and not model:
         raise ValueError("policy 'gppo' needs --model PATH (a .pt with its .json sidecar)")
-    task = LeaderTask(scenario, episodes, seed=seed, auto_reset=False, overrides={"n_dynamic_obstacles": obstacles})
+    task = LeaderTask(scenario, episodes, seed=seed, auto_reset=False, overrides={"n_dynamic_obstacles": obstacles},
+                      disturbance=disturbance)
     task.reset(seeds=seed + np.arange(episodes))
     cls = LEADER_POLICIES.get(policy)
     ctx = LeaderContext.from_world(task.world)
@@ -66,13 +69,14 @@ def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 1
         if done.all():
             break
     return {"policy": policy, "model": model, "obstacles": obstacles, "episodes": episodes, "seed": seed,
+            "disturbance": task.world.disturbance.params.name,
             "success_rate": float(success.mean()), "collision_rate": float(collision.mean()),
             "timeout_rate": float((done & ~success & ~collision).mean()),
             "navigation_time_s": float(np.nanmean(np.where(success, t_end, np.nan))) if success.any() else None,
             "average_reward": float(ret.mean())}
 
 
-FOLLOWER_POLICIES = ("mha_mappo", "mappo", "forca", "fapf")
+FOLLOWER_POLICIES = ("mha_mappo", "mappo", "forca", "fapf", "mpc")
 
 FAILURE_KINDS = ("leader_collision", "follower_obstacle_slow", "follower_obstacle_underway",
                  "follower_follower", "timeout_leader_short", "timeout_unformed")
@@ -123,13 +127,14 @@ def classify_failure(world, e: int, seed: int, step: int, slow_speed: float = 0.
 def evaluate_followers(policy: str, *, model: str | None = None, n_followers: int = 6, obstacles: int = 10,
                        episodes: int = 500, seed: int = 10_000, leader: str = "gppo", leader_model: str | None = None,
                        layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena",
-                       baseline_params=None, slow_speed: float = 0.5) -> dict:
+                       baseline_params=None, slow_speed: float = 0.5, disturbance: str | None = None) -> dict:
     """Run ``episodes`` formation episodes (episode k on seed + k) with the followers driven by
     ``policy`` ('mha_mappo' / 'mappo' with ``model``, or 'forca', 'fapf') behind the ``leader``
     ('gppo': the shipped or given G-PPO model; 'los'). Success: the leader at its goal and every
     follower within d_e^2 of its place, with no collision (docs/environments.md).
 
-    ``failures``: one record per failed episode (:func:`classify_failure`; ``slow_speed`` m/s
+    ``disturbance``: a set of ``params/disturbance.yaml`` ('calm', 'verification'); default the
+    scenario's (calm). ``failures``: one record per failed episode (:func:`classify_failure`; ``slow_speed`` m/s
     separates a follower hit while nearly stopped from one hit under way)."""
     from types import SimpleNamespace
 
@@ -142,7 +147,7 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     cfg = SimpleNamespace(reward_overrides={}, scenario=scenario, n_dynamic_obstacles=obstacles, layout=layout,
                           n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "")
     # every follower policy acts on the senses (as in its node): the task's own features would go unused
-    task = make_formation_task(cfg, episodes, seed, auto_reset=False, observations=False)
+    task = make_formation_task(cfg, episodes, seed, auto_reset=False, observations=False, disturbance=disturbance)
     task.reset(seeds=seed + np.arange(episodes))
     if policy in ("mha_mappo", "mappo") and not model:
         raise ValueError(f"policy {policy!r} needs --model PATH (a .pt with its .json sidecar)")
@@ -182,7 +187,9 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
         if done.all():
             break
     return {"policy": policy, "model": model, "n_followers": n_followers, "leader": leader, "obstacles": obstacles,
-            "episodes": episodes, "seed": seed, "success_rate": float(success.mean()),
+            "episodes": episodes, "seed": seed,
+            "disturbance": task.world.disturbance.params.name,
+            "success_rate": float(success.mean()),
             "collision_rate": float(collision.mean()), "follower_collision_rate": float(follower_collision.mean()),
             "timeout_rate": float((done & ~success & ~collision).mean()),
             "navigation_time_s": float(np.nanmean(np.where(success, t_end, np.nan))) if success.any() else None,

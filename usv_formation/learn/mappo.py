@@ -71,11 +71,12 @@ def formation_overrides(cfg) -> dict:
             "formation": {"layout": cfg.layout, "n_followers": cfg.n_followers, "spacing": cfg.spacing}}
 
 
-def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True, observations: bool = True) -> FormationTask:
+def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True, observations: bool = True,
+                        disturbance: str | None = None) -> FormationTask:
     _, fp = load_reward_params()
     fp = replace(fp, **cfg.reward_overrides)
     task = FormationTask(cfg.scenario, n_envs, seed=seed, reward_params=fp, auto_reset=auto_reset,
-                         overrides=formation_overrides(cfg), observations=observations)
+                         overrides=formation_overrides(cfg), observations=observations, disturbance=disturbance)
     if cfg.leader == "gppo":  # the trained leader driving the virtual leader (policies.leaders: speed, slow-down, hold)
         from ..policies import LeaderContext
         from ..policies.engine import EngineLeader
