@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -62,7 +63,8 @@ def _cmd_ros_run(args) -> int:
 
     s = run_ros_scenario(args.scenario, args.out, seed=args.seed, disturbance=args.disturbance or "",
                          timeout_s=args.timeout, leader_policy=args.leader_policy, follower_policy=args.follower_policy,
-                         lockstep_timeout_s=args.lockstep_timeout)
+                         lockstep_timeout_s=args.lockstep_timeout, respawn=args.respawn,
+                         respawn_delay_s=args.respawn_delay, dead_after_misses=args.dead_after_misses)
     _print_summary(s)
     print(f"  bag: {s['bag']} (MCAP, rosbag2 version 9; replay with `replay_node --ros-args -p bag:={s['bag']}`)")
     print(f"  wrote {s['plot']} and {Path(args.out) / 'summary.json'} (wall time {s['wall_time_s']:.1f} s)")
@@ -310,15 +312,35 @@ def _cmd_report(args) -> int:
 def _cmd_panama(args) -> int:
     """``panama``: the README's main job, the Fig. 13 run as ROS processes, recorded, then reported from its bag."""
     from .analysis.report import print_report, report_from_bag
-    from .ros.launch import record_ros_scenario
+    from .analysis.ros_run import launch_lines, launch_section
+    from .ros.bag_reader import BagError
+    from .ros.launch import RunInterrupted, record_ros_scenario
 
     out = Path(args.out)
-    s = record_ros_scenario(args.scenario, out, seed=args.seed, disturbance=args.disturbance or "",
-                            timeout_s=args.timeout, leader_policy=args.leader_policy,
-                            follower_policy=args.follower_policy, lockstep_timeout_s=args.lockstep_timeout)
+
+    def report(s, interrupted):
+        extra = {k: s[k] for k in ("seed", "disturbance", "controllers")}
+        extra.update(interrupted=interrupted, launch=launch_section(s))
+        return report_from_bag(s["bag"], out / "report", extra=extra)
+
+    try:
+        s = record_ros_scenario(args.scenario, out, seed=args.seed, disturbance=args.disturbance or "",
+                                timeout_s=args.timeout, leader_policy=args.leader_policy,
+                                follower_policy=args.follower_policy, lockstep_timeout_s=args.lockstep_timeout,
+                                respawn=args.respawn, respawn_delay_s=args.respawn_delay,
+                                dead_after_misses=args.dead_after_misses, tag="[panama]")
+    except RunInterrupted as exc:  # write what the bag holds, then exit 128 + signal in main()
+        try:
+            r = report(exc.run, True)
+            print(f"[panama] interrupted after {r['time_s']:.1f} s of sim time; partial report in {out / 'report'}")
+        except (BagError, OSError, ValueError) as err:
+            print(f"[panama] interrupted; no report: {err}")
+        raise
     print(f"[panama] recorded {s['bag']} in {s['wall_time_s']:.1f} s of wall time; the report, from the bag:")
-    r = report_from_bag(s["bag"], out / "report", extra={k: s[k] for k in ("seed", "disturbance", "controllers")})
+    r = report(s, False)
     print_report(r)
+    for line in launch_lines(r["launch"], tag="[panama]"):
+        print(line)
     print(f"  wrote {out / 'report' / 'table4.md'} (and .csv), {r['snapshots']}, {r['plot']}")
     print(f"  replay: replay_node --ros-args -p bag:={s['bag']}   (or `ros2 bag play {s['bag']}` where rosbag2 is installed)")
     return 0 if r["success"] or not args.require_success else 1
@@ -338,6 +360,15 @@ def _ros_run_arguments(p: argparse.ArgumentParser, *, scenario: str, out: str, t
     p.add_argument("--follower-policy", choices=ROS_FOLLOWER_POLICIES, default="mha_mappo",
                    help="follower_node policy (default: the shipped MHA-MAPPO followers for the scenario's count)")
     p.add_argument("--require-success", action="store_true", help="exit 1 unless the run succeeds")
+    p.add_argument("--respawn", action="store_true",
+                   help="start a leader_node or follower_node that dies again (a new process, same parameters), "
+                        "as ros2 launch's respawn=True; the report counts the respawns and the sim's missed steps")
+    p.add_argument("--respawn-delay", type=float, default=1.0, metavar="S",
+                   help="with --respawn: seconds between a node's death and its new start (default 1.0)")
+    p.add_argument("--dead-after-misses", type=int, default=None, metavar="N",
+                   help="sim_node's dead_after_misses: consecutive missed steps after which a node is no longer "
+                        "waited for (default: the sim's, 3); a large N keeps the sim stepping at --lockstep-timeout "
+                        "while a respawned node starts")
     p.add_argument("--lockstep-timeout", type=float, default=1.0,
                    help="sim_node's lockstep_timeout_s: seconds it waits for every answer before it counts a miss "
                         "and applies a fallback command (default 1.0; raise it on a loaded machine when the run "
@@ -457,12 +488,20 @@ def main(argv=None) -> int:
     bmp.set_defaults(func=_cmd_benchmark, raw_argv=list(argv) if argv is not None else None)
     args = ap.parse_args(argv)
     from .core.params import ParameterError
+    from .ros.launch import LaunchError
 
     try:
         return args.func(args)
     except (ParameterError, ValueError, FileNotFoundError) as exc:
         print(f"usv-formation: error: {exc}", file=sys.stderr)
         return 2
+    except LaunchError as exc:  # the run's processes are stopped already; one line, no traceback
+        print(f"usv-formation: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt as exc:  # Ctrl-C: the launcher stopped its processes and wrote what it could
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"usv-formation: interrupted ({signal.Signals(signum).name})", file=sys.stderr)
+        return 128 + int(signum)
 
 
 if __name__ == "__main__":
