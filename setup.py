@@ -28,7 +28,8 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
     ]
     + data_tree("params")
-    + data_tree("msg_docs"),
+    + data_tree("msg_docs")
+    + data_tree("foxglove"),  # the Foxglove layout for recorded bags (docs/foxglove.md)
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="usv_formation maintainers",

@@ -5,13 +5,14 @@ times taken from the MCAP file's own messages; and bags written before keep read
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
 import yaml
 
 from ros_domains import module_domain  # noqa: E402 - test/ is on sys.path under pytest
-from usv_formation.ros.bag_reader import read_bag, read_bag_mcap
+from usv_formation.ros.bag_reader import open_bag, read_bag, read_bag_mcap
 
 DOMAIN = module_domain(47)  # this module's own ROS_DOMAIN_ID (conftest's fixtures follow it)
 STEPS = 12
@@ -248,3 +249,88 @@ def test_replay_node_tells_latched_topics_of_a_new_bag(recorded):
     with open_bag(recorded) as reader:
         latched = {c.topic for c in reader.connections if _latched(c)}
     assert latched == LATCHED
+
+
+# ------------------------------------------------------------------------------ Foxglove
+LAYOUT = Path(__file__).resolve().parents[1] / "foxglove" / "usv_formation_layout.json"
+
+
+def _layout_panels(node) -> list[str]:
+    """Panel ids in a Foxglove layout tree (a panel id, or a split with first/second)."""
+    if isinstance(node, str):
+        return [node]
+    assert set(node) >= {"first", "second", "direction"} and node["direction"] in ("row", "column"), node
+    return _layout_panels(node["first"]) + _layout_panels(node["second"])
+
+
+def _layout_topics(layout: dict) -> dict[str, str]:
+    """Every topic a panel names -> the panel: 3D ``topics`` keys, Plot ``paths`` values and
+    RawMessages ``topicPath`` (a message path is the topic, then ``.field`` / ``[i]``)."""
+    def topic_of(path: str) -> str:
+        return re.match(r"(/[^.\[{]*)", path).group(1)
+
+    out = {}
+    for pid, cfg in layout["configById"].items():
+        kind = pid.split("!")[0]
+        if kind == "3D":
+            for t in cfg.get("topics", {}):
+                out[t] = pid
+        elif kind == "Plot":
+            for p in cfg["paths"]:
+                out[topic_of(p["value"])] = pid
+        elif kind == "RawMessages":
+            out[topic_of(cfg["topicPath"])] = pid
+    return out
+
+
+def test_foxglove_layout_parses_and_names_only_topics_of_a_recorded_bag(recorded):
+    import json
+
+    layout = json.loads(LAYOUT.read_text())
+    assert set(layout) >= {"configById", "layout", "globalVariables", "userNodes", "playbackConfig"}
+    panels = _layout_panels(layout["layout"])
+    assert sorted(panels) == sorted(layout["configById"])  # every panel placed once, none dangling
+    assert {p.split("!")[0] for p in panels} >= {"3D", "Plot", "RawMessages"}
+    named = _layout_topics(layout)
+    assert "/world/markers" in named and "/leader/odom" in named and "/sim/status" in named
+    with open_bag(recorded) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+    unknown = {t: pid for t, pid in named.items() if t not in types}
+    assert not unknown, f"the layout names topics a recorded bag does not have: {unknown}"
+    # the fields a Plot reads exist: a number in the recorded messages (the commands, which this
+    # agent-less recording lacks, in an empty message of their type, down to the array)
+    from usv_formation.ros.replay_node import message_class
+
+    msgs = read_bag(recorded, sorted({t for t, pid in named.items() if pid.startswith("Plot")}))
+    numbers = 0
+    for pid, cfg in layout["configById"].items():
+        if pid.startswith("Plot"):
+            for p in cfg["paths"]:
+                topic = re.match(r"(/[^.\[]*)", p["value"]).group(1)
+                value = msgs[topic][-1][1] if msgs[topic] else message_class(types[topic])()
+                for field, index in re.findall(r"\.(\w+)|\[(\d+)\]", p["value"][len(topic):]):
+                    if field:
+                        value = getattr(value, field)
+                    elif len(value):
+                        value = value[int(index)]
+                    else:
+                        break
+                else:
+                    assert isinstance(float(value), float), p["value"]
+                    numbers += 1
+    assert numbers >= 8
+
+
+def test_setup_installs_the_layout_under_share(monkeypatch):
+    """setup.py's data_files put the layout at share/usv_formation/foxglove/ (what colcon installs)."""
+    import runpy
+
+    import setuptools
+
+    root = Path(__file__).resolve().parents[1]
+    seen = {}
+    monkeypatch.setattr(setuptools, "setup", lambda **kw: seen.update(kw))
+    monkeypatch.chdir(root)
+    runpy.run_path(str(root / "setup.py"), run_name="__main__")
+    files = {dest: srcs for dest, srcs in seen["data_files"]}
+    assert "foxglove/usv_formation_layout.json" in files["share/usv_formation/foxglove"]
