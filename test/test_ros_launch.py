@@ -74,11 +74,9 @@ class LaunchRun:
     def __init__(self, env, tmp_path: Path, *args: str):
         self.out_dir = tmp_path / "run"
         self.output = tmp_path / "launcher.out"
-        scenario = yaml.safe_load((REPO / "params" / "scenarios" / "triangle_static.yaml").read_text())
-        scenario["/**"]["ros__parameters"]["scenario"]["duration"] = 40.0  # 80 steps: long enough to act mid-run
-        self.scenario = tmp_path / "triangle_short.yaml"
-        self.scenario.write_text(yaml.safe_dump(scenario, sort_keys=False))
-        cmd = [sys.executable, "-m", "usv_formation.cli", "ros-run", "--scenario", str(self.scenario),
+        # triangle_static: at least 113 lockstep steps (success at 56.5 s of its 120 s), long enough
+        # to act on a run that is under way
+        cmd = [sys.executable, "-m", "usv_formation.cli", "ros-run", "--scenario", "triangle_static",
                "--out", str(self.out_dir), "--leader-policy", "los", "--follower-policy", "forca",
                "--timeout", "300", *args]
         self._fh = open(self.output, "w")
@@ -130,33 +128,29 @@ def launch_run(ros_env, tmp_path):
             run.cleanup()
 
 
-@pytest.fixture
-def sim_clock(probe):
-    """The latest ``/clock`` the sim published, in seconds (None before the first)."""
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from rosgraph_msgs.msg import Clock
-
-    seen = {"t": None}
-
-    def on_clock(msg):
-        seen["t"] = msg.clock.sec + msg.clock.nanosec * 1e-9
-
-    probe.create_subscription(Clock, "/clock", on_clock, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-    return lambda: seen["t"]
+def _recorded_bytes(run: LaunchRun) -> int:
+    files = list((run.out_dir / "bag").glob("*.mcap"))
+    return files[0].stat().st_size if files else 0
 
 
-def _wait_sim_time(clock, run: LaunchRun, t: float, timeout: float = 120.0) -> None:
-    wait_for(lambda: (clock() or 0.0) >= t or run.proc.poll() is not None, timeout, what=f"sim time {t} s")
-    assert run.proc.poll() is None, f"the launcher ended before sim time {t} s:\n{run.text()}"
+def _wait_under_way(run: LaunchRun, timeout: float = 120.0) -> None:
+    """Until the sim has stepped: its recording has written a chunk of messages (the recorder
+    writes the first one, schemas and about 24 KB of channels included, a second of wall time
+    after the first message; 60 KB is that plus some steps of about 6.5 KB each). The file is
+    the sim's own evidence of progress, with no DDS discovery between this test and the nodes
+    in the way (a probe that matches the sim late would miss a short run)."""
+    wait_for(lambda: _recorded_bytes(run) >= 60_000 or run.proc.poll() is not None, timeout,
+             what="the sim to record its first steps")
+    assert run.proc.poll() is None, f"the launcher ended before the test could act:\n{run.text()}"
 
 
 def _summary(run: LaunchRun) -> dict:
     return json.loads((run.out_dir / "summary.json").read_text())
 
 
-def test_a_follower_killed_mid_run_gets_one_line_and_the_run_goes_on(launch_run, sim_clock):
+def test_a_follower_killed_mid_run_gets_one_line_and_the_run_goes_on(launch_run):
     run = launch_run("--lockstep-timeout", "2.0")
-    _wait_sim_time(sim_clock, run, 5.0)
+    _wait_under_way(run)
     (victim,) = run.pids("follower_node_2")
     os.kill(victim, signal.SIGKILL)
     assert run.wait() == 0, run.text()
@@ -167,12 +161,16 @@ def test_a_follower_killed_mid_run_gets_one_line_and_the_run_goes_on(launch_run,
     assert "killed by SIGKILL (exit status -9)" in died[0] and "follower_node_2.log" in died[0], died[0]
     assert "the other nodes keep running" in died[0]
     s = _summary(run)
-    assert s["time_s"] == pytest.approx(40.0) and s["outcome"] == "timeout"  # the run went on to its end
+    # the run went on and ended by itself (at its 120 s limit, or earlier if the vessel left holding
+    # its last command collided: either is the episode's own end)
+    assert s["outcome"] in ("timeout", "collision", "success") and s["interrupted"] is False
     f2 = s["launch"]["nodes"]["follower_node_2"]
     assert f2["exits"] == [-9] and f2["respawns"] == 0 and f2["pids"] == [victim]
-    # the sim counted a miss for every step from the kill to the end; the bag shows where
+    # the sim counted a miss for every step from the kill to the end; the bag shows where: one gap,
+    # from after sim time 5 s to the last step that was answered by anybody
     assert f2["misses"] > 0 and sum(g["steps"] for g in f2["gaps"]) == f2["misses"]
-    assert f2["gaps"][0]["from_s"] >= 5.0 and f2["gaps"][-1]["to_s"] == pytest.approx(39.5)
+    assert len(f2["gaps"]) == 1 and f2["gaps"][0]["from_s"] > 0.0
+    assert f2["gaps"][0]["to_s"] == pytest.approx(s["time_s"] - 0.5)
     for name, node in s["launch"]["nodes"].items():  # the sim's count and the bag's agree for everybody
         if name != "sim_node":
             assert node["misses"] == sum(g["steps"] for g in node["gaps"]), (name, node)
@@ -180,12 +178,12 @@ def test_a_follower_killed_mid_run_gets_one_line_and_the_run_goes_on(launch_run,
     assert not _alive(run.pids()), "launcher left processes behind"
 
 
-def test_respawn_brings_a_killed_follower_back(launch_run, sim_clock):
+def test_respawn_brings_a_killed_follower_back(launch_run):
     # the sim keeps stepping every 0.5 s while the follower is away (dead_after_misses high), so the
     # respawned process, whose start takes seconds, finds the run still going
     run = launch_run("--respawn", "--respawn-delay", "0.5", "--lockstep-timeout", "0.5",
                      "--dead-after-misses", "100000")
-    _wait_sim_time(sim_clock, run, 5.0)
+    _wait_under_way(run)
     (victim,) = run.pids("follower_node_2")
     os.kill(victim, signal.SIGKILL)
     wait_for(lambda: len(run.pids("follower_node_2")) == 2 or run.proc.poll() is not None, 60,
@@ -203,15 +201,15 @@ def test_respawn_brings_a_killed_follower_back(launch_run, sim_clock):
     # a gap while it was away, and answers again after it: the new process drives follower_2 again
     assert f2["misses"] > 0 and f2["gaps"], f2
     gap_end = f2["gaps"][0]["to_s"]
-    assert gap_end < 39.5, f2
+    assert gap_end < s["time_s"] - 0.5, f2
     answers = [t for t, m in read_bag(s["bag"], ["/follower_2/cmd"])["/follower_2/cmd"]]
     assert any(t * 1e-9 > gap_end for t in answers)
     assert not _alive(run.pids()), "launcher left processes behind"
 
 
-def test_ctrl_c_stops_every_process_keeps_the_bag_and_exits_130(launch_run, sim_clock):
+def test_ctrl_c_stops_every_process_keeps_the_bag_and_exits_130(launch_run):
     run = launch_run()
-    _wait_sim_time(sim_clock, run, 3.0)
+    _wait_under_way(run)
     os.killpg(run.proc.pid, signal.SIGINT)  # what Ctrl-C in the launcher's terminal does
     assert run.wait(timeout=60) == 130, run.text()
     text = run.text()
@@ -222,14 +220,14 @@ def test_ctrl_c_stops_every_process_keeps_the_bag_and_exits_130(launch_run, sim_
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     msgs = read_bag(bag)
     assert meta["message_count"] == sum(len(v) for v in msgs.values()) > 0
-    assert len(msgs["/leader/odom"]) >= 6  # it had run to sim time 3 s at least
+    assert len(msgs["/leader/odom"]) >= 2  # the steps before the interrupt
     s = _summary(run)  # the summary of what the bag holds
-    assert s["interrupted"] is True and s["time_s"] >= 3.0
+    assert s["interrupted"] is True and s["time_s"] > 0.0
 
 
-def test_a_dead_sim_ends_the_run_with_one_error_line(launch_run, sim_clock):
+def test_a_dead_sim_ends_the_run_with_one_error_line(launch_run):
     run = launch_run()
-    _wait_sim_time(sim_clock, run, 2.0)
+    _wait_under_way(run)
     (sim,) = run.pids("sim_node")
     os.kill(sim, signal.SIGKILL)
     assert run.wait(timeout=60) == 1, run.text()
@@ -238,6 +236,16 @@ def test_a_dead_sim_ends_the_run_with_one_error_line(launch_run, sim_clock):
     errors = [line for line in text.splitlines() if line.startswith("usv-formation: error:")]
     assert len(errors) == 1 and "sim_node died: killed by SIGKILL (exit status -9)" in errors[0], text
     assert "sim_node.log" in errors[0]
+    assert not _alive(run.pids()), "launcher left processes behind"
+
+
+def test_the_wall_clock_limit_stops_the_run_with_one_error_line(launch_run):
+    run = launch_run("--timeout", "1")  # passes before the episode can end
+    assert run.wait(timeout=90) == 1, run.text()
+    text = run.text()
+    assert "Traceback" not in text, text
+    errors = [line for line in text.splitlines() if line.startswith("usv-formation: error:")]
+    assert len(errors) == 1 and "sim_node did not finish within 1 s of wall time" in errors[0], text
     assert not _alive(run.pids()), "launcher left processes behind"
 
 
