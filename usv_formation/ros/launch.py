@@ -295,7 +295,9 @@ def record_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, di
                     break
                 launcher.check(exclude=sim)
                 time.sleep(POLL_S)
-            launcher.check(exclude=sim)
+            if sim.proc.poll() is None:
+                # (after the sim's end the policy nodes may end too: that is no death to report)
+                launcher.check(exclude=sim)
             if not signals.received and failure is None and sim.proc.returncode != 0:
                 failure = (f"sim_node died: {describe_exit(sim.proc.returncode)}; the run cannot go on, "
                            f"stopped every node; log: {sim.log}")
