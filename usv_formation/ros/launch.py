@@ -290,7 +290,7 @@ def record_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, di
                 if sim.proc.poll() is not None:
                     break
                 if time.monotonic() - t0 > timeout_s:
-                    failure = (f"sim_node did not finish within {timeout_s:.0f} s of wall time; stopped every node "
+                    failure = (f"sim_node did not finish within {timeout_s:g} s of wall time; stopped every node "
                                f"(the bag so far: {bag}; logs: {logs})")
                     break
                 launcher.check(exclude=sim)
