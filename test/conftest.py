@@ -99,6 +99,27 @@ def wait_for(predicate, timeout: float, interval: float = 0.05, what: str = "con
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
+def first_answer(send, answered, timeout: float = 30.0, retry_s: float = 2.0, what: str = "the first answer"):
+    """Handshake for a node's first answer: ``send()`` an observation and wait for ``answered()``
+    (truthy), sending it again every ``retry_s`` until ``timeout``; returns ``answered()``'s value.
+
+    Seeing the node's command publisher in this process's graph (and the node's readers matched
+    by our writers) says nothing of whether the node's command *writer* has matched our reader
+    yet (the two sides discover each other independently), and a volatile writer does not keep
+    what it published before that for a reader it meets later. The policy nodes answer a repeated
+    observation again with the same command (without stepping their policy), so repeating it
+    until an answer comes back is the handshake; once one came, every later one is delivered
+    (reliable, keep-all at our end)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        send()
+        try:
+            return wait_for(answered, min(retry_s, max(0.0, deadline - time.monotonic())), what=what)
+        except AssertionError:
+            if time.monotonic() >= deadline:
+                raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}") from None
+
+
 @pytest.fixture
 def probe(request, monkeypatch, tmp_path):
     """An rclpy node in the test process on the test's domain (LOCALHOST discovery), spun in a

@@ -19,6 +19,8 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.qos import HistoryPolicy, QoSProfile  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
@@ -28,7 +30,7 @@ from std_msgs.msg import String  # noqa: E402
 from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
-from conftest import wait_for  # noqa: E402
+from conftest import first_answer, wait_for  # noqa: E402
 from usv_formation.core.guidance import LOSLeader, SteeringParams  # noqa: E402
 from usv_formation.core.senses import FollowerSenses  # noqa: E402
 from usv_formation.core.params import ParameterError  # noqa: E402
@@ -77,13 +79,25 @@ def forca_from_senses(eta, nu, ranges, beam_angles, range_max, leader_eta, leade
 
 
 class Inbox(list):
-    """(arrival monotonic time, message) of one subscription of the probe."""
+    """(arrival monotonic time, message) of one subscription of the probe; ``infos`` holds the
+    DDS message info of each (the publisher's ``source_timestamp`` and
+    ``publication_sequence_number``).
+
+    Keep-all history whatever ``qos`` says: a keep-last reader drops its oldest unread sample
+    when more than ``depth`` arrive while the probe's executor thread is held up (a loaded
+    machine), so only keep-all makes "reliable, once matched" mean "every sample, in order".
+    """
 
     def __init__(self, node, msg_type, topic, qos, raw):
         super().__init__()
         self.node = node
-        self.sub = node.create_subscription(msg_type, topic, lambda m: self.append((time.monotonic(), m)), qos,
-                                            raw=raw)
+        self.infos: list[dict] = []
+        keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=qos.reliability, durability=qos.durability)
+        self.sub = node.create_subscription(msg_type, topic, self._on_msg, keep_all, raw=raw)
+
+    def _on_msg(self, msg, info):
+        self.infos.append(info)  # before the message: len(self) never runs ahead of the infos
+        self.append((time.monotonic(), msg))
 
     def close(self):
         self.node.destroy_subscription(self.sub)
@@ -91,6 +105,23 @@ class Inbox(list):
 
 def _inbox(node, msg_type, topic, qos=CMD_QOS, raw=False) -> Inbox:
     return Inbox(node, msg_type, topic, qos, raw)
+
+
+def _acked(*pubs, timeout=10.0):
+    """Every reliable subscriber of these publishers has acknowledged all they published: the
+    samples are in the node's reader queues (not yet necessarily taken by its callbacks)."""
+    for p in pubs:
+        assert p.wait_for_all_acked(Duration(seconds=timeout)), f"{p.topic_name}: not acknowledged in {timeout} s"
+
+
+def _answered(box):
+    """Stamps (ns) of the commands received, each once, in the order of their first arrival (the
+    first observation may have been answered more than once: :func:`conftest.first_answer`)."""
+    return list(dict.fromkeys(convert.ns_from_stamp(m.header.stamp) for _, m in list(box)))
+
+
+def _ns(t):
+    return convert.ns_from_stamp(convert.stamp_from_seconds(t))
 
 
 def _cmd_for(box, t):
@@ -240,27 +271,46 @@ def test_leader_node_answers_with_the_stamp_and_turns_toward_the_goal(processes,
 
     # heading east at 2 m/s, goal due north: the bearing is +90 deg, so the rudder goes to port (> 0)
     p_goal.publish(convert.goal_msg(convert.stamp_from_seconds(1.5), [0.0, 100.0]))
-    p_odom.publish(_odom(1.5, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
-    p_scan.publish(_scan(1.5, "leader"))
-    cmd = wait_for(lambda: _cmd_for(box, 1.5), 10.0, what="leader/cmd stamped 1.5 s")
+
+    def first():
+        p_odom.publish(_odom(1.5, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+        p_scan.publish(_scan(1.5, "leader"))
+
+    cmd = first_answer(first, lambda: _cmd_for(box, 1.5), what="leader/cmd stamped 1.5 s")
     rudder, speed = convert.parse_cmd(cmd)
     assert rudder == pytest.approx(STEER.rudder_max)  # a 90 deg error saturates at +20 deg
     assert 0.0 < speed <= 5.0
 
-    # a new goal due south (a new episode): starboard rudder (< 0)
+    # a new goal due south (a new episode): starboard rudder (< 0). Without a sim status the
+    # latest goal counts, and DDS orders nothing across topics: observations at 1.6 s, 1.7 s, ...
+    # go out until an answer shows the new goal (the node has taken it), then 2.0 s must too
     p_goal.publish(convert.goal_msg(convert.stamp_from_seconds(2.0), [0.0, -100.0]))
-    time.sleep(0.5)  # the goal travels on its own topic; let it arrive first
+    for k in range(40):
+        t = round(1.6 + 0.01 * k, 3)
+        p_odom.publish(_odom(t, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+        p_scan.publish(_scan(t, "leader"))
+        cmd = wait_for(lambda: _cmd_for(box, t), 10.0, what=f"leader/cmd stamped {t} s")
+        if convert.parse_cmd(cmd)[0] == pytest.approx(-STEER.rudder_max):
+            break
+    else:
+        pytest.fail("40 observations after the southern goal, none answered toward it")
     p_odom.publish(_odom(2.0, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
     p_scan.publish(_scan(2.0, "leader"))
     cmd = wait_for(lambda: _cmd_for(box, 2.0), 10.0, what="leader/cmd stamped 2.0 s")
     assert convert.parse_cmd(cmd)[0] == pytest.approx(-STEER.rudder_max)
 
-    # an odom without the scan of its stamp is not answered
+    # an odom without the scan of its stamp is not answered: each topic reaches the node in the
+    # order it was published, so once 2.6 s (complete) is answered, the node has taken the odom
+    # of 2.5 s and the scan of 2.4 s, and an answer to either would have come before (one
+    # publisher: DDS keeps its order)
     p_odom.publish(_odom(2.5, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
     p_scan.publish(_scan(2.4, "leader"))
-    time.sleep(0.7)
+    p_odom.publish(_odom(2.6, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+    p_scan.publish(_scan(2.6, "leader"))
+    wait_for(lambda: _cmd_for(box, 2.6), 10.0, what="leader/cmd stamped 2.6 s")
     assert _cmd_for(box, 2.5) is None and _cmd_for(box, 2.4) is None
-    assert len(box) == 2 and proc.poll() is None
+    answered = _answered(box)
+    assert answered[-2:] == [_ns(2.0), _ns(2.6)] and proc.poll() is None
 
     # with a sim status (as sim_node sends it), goal and status of the same stamp are joined too
     p_status = probe.create_publisher(String, "sim/status", LATCHED_QOS)
@@ -270,11 +320,14 @@ def test_leader_node_answers_with_the_stamp_and_turns_toward_the_goal(processes,
         p_status.publish(String(data=json.dumps({"stamp_ns": convert.ns_from_stamp(convert.stamp_from_seconds(t)),
                                                  "episode": episode})))
 
+    # the status is in the node's queue before the observation is sent (acknowledged), and the
+    # observation before the goal: answered at once, with the old goal (due south), the rudder
+    # would go to starboard; joined with its goal (due north), to port
     status(3.0, 1)
+    _acked(p_status)
     p_odom.publish(_odom(3.0, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
     p_scan.publish(_scan(3.0, "leader"))
-    time.sleep(0.7)
-    assert _cmd_for(box, 3.0) is None  # no goal stamped 3.0 yet
+    _acked(p_odom, p_scan)
     p_goal.publish(convert.goal_msg(convert.stamp_from_seconds(3.0), [0.0, 100.0]))
     cmd = wait_for(lambda: _cmd_for(box, 3.0), 10.0, what="leader/cmd stamped 3.0 s")
     assert convert.parse_cmd(cmd)[0] > 0.0  # the goal that came with the observation counts
@@ -284,6 +337,10 @@ def test_leader_node_answers_with_the_stamp_and_turns_toward_the_goal(processes,
         p_odom.publish(_odom(t, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
         p_scan.publish(_scan(t, "leader"))
         wait_for(lambda: _cmd_for(box, t), 10.0, what=f"leader/cmd stamped {t} s")
+    answered = _answered(box)
+    assert answered[-3:] == [_ns(3.0), _ns(3.5), _ns(4.0)]
+    # each stamp answered once (the handshake's first one may repeat, with the same command)
+    assert len(box) - len(answered) == sum(1 for _, m in box if convert.ns_from_stamp(m.header.stamp) == _ns(1.5)) - 1
     wait_for(lambda: "new episode (episode 2)" in processes.log("leader"), 5.0, what="the episode-2 reset in the log")
 
 
@@ -304,8 +361,8 @@ def test_follower_node_answers_with_the_stamp_and_heads_for_its_expected_positio
         p_scan.publish(_scan(t, "follower_2"))
 
     # south-west of its place, heading east: it must turn to port (north-east)
-    observe(3.0, [-10.0, -5.0, 0.0])
-    cmd = wait_for(lambda: _cmd_for(box, 3.0), 10.0, what="follower_2/cmd stamped 3.0 s")
+    cmd = first_answer(lambda: observe(3.0, [-10.0, -5.0, 0.0]), lambda: _cmd_for(box, 3.0),
+                       what="follower_2/cmd stamped 3.0 s")
     rudder, speed = convert.parse_cmd(cmd)
     ref = forca_from_senses([-10.0, -5.0, 0.0], [1.0, 0.0, 0.0], np.full(24, 60.0), BEAMS, 60.0, lead_eta, lead_nu,
                             20.0, math.pi / 2, fp, STEER, 0.5)
@@ -318,12 +375,22 @@ def test_follower_node_answers_with_the_stamp_and_heads_for_its_expected_positio
     cmd = wait_for(lambda: _cmd_for(box, 3.5), 10.0, what="follower_2/cmd stamped 3.5 s")
     assert convert.parse_cmd(cmd)[0] < 0.0
 
-    # the leader's odometry of another stamp does not complete an observation
-    observe(4.0, [-10.0, -5.0, 0.0], leader_t=3.9)
-    time.sleep(0.7)
-    assert _cmd_for(box, 4.0) is None
+    # the leader's odometry of another stamp does not complete an observation: the leader of
+    # 3.9 s heads west (its expected point is south of the follower: starboard), the one of 4.0 s east; once all of 4.0 s but
+    # the leader's are in the node's queues, its leader odometry of 4.0 s completes it, and the
+    # answer must be the one for the eastbound leader (only one answer: each stamp once)
+    p_lead.publish(_odom(3.9, "leader", [0.0, 0.0, math.pi], lead_nu))
+    p_odom.publish(_odom(4.0, "follower_2", [-10.0, -5.0, 0.0], [1.0, 0.0, 0.0]))
+    p_scan.publish(_scan(4.0, "follower_2"))
+    _acked(p_lead, p_odom, p_scan)
     p_lead.publish(_odom(4.0, "leader", lead_eta, lead_nu))
-    wait_for(lambda: _cmd_for(box, 4.0), 10.0, what="follower_2/cmd stamped 4.0 s")
+    cmd = wait_for(lambda: _cmd_for(box, 4.0), 10.0, what="follower_2/cmd stamped 4.0 s")
+    west = forca_from_senses([-10.0, -5.0, 0.0], [1.0, 0.0, 0.0], np.full(24, 60.0), BEAMS, 60.0,
+                             [0.0, 0.0, math.pi], lead_nu, 20.0, math.pi / 2, fp, STEER, 0.5)
+    assert west["rudder"] < 0.0 < ref["rudder"]  # the two leaders give different answers
+    assert convert.parse_cmd(cmd) == (pytest.approx(ref["rudder"], abs=1e-9), pytest.approx(ref["speed"], abs=1e-9))
+    assert _answered(box) == [_ns(3.0), _ns(3.5), _ns(4.0)]
+    assert [convert.ns_from_stamp(m.header.stamp) for _, m in box][-2:] == [_ns(3.5), _ns(4.0)]  # each once
     assert proc.poll() is None
 
 
@@ -447,6 +514,10 @@ def _replay_bag(tmp_path, n=10, dt_s=0.15):
 
 
 def _play(processes, probe, bag, name, *params, expect=None, timeout=20.0):
+    """Run replay_node on ``bag`` to its end; with ``expect``, wait for that many odometry and clock
+    messages. The node waits (``wait_for_subscribers_s``) until its writers have matched our
+    readers: from then on a reliable writer delivers all it publishes to them, and before it
+    exits it waits until they have acknowledged everything."""
     odom = _inbox(probe, Odometry, "/leader/odom", qos=OBS_QOS, raw=True)
     clock = _inbox(probe, Clock, "/clock", qos=OBS_QOS, raw=True)
     args = ["--ros-args", "-p", f"bag:={bag}", "-p", "wait_for_subscribers_s:=15.0"]
@@ -454,10 +525,21 @@ def _play(processes, probe, bag, name, *params, expect=None, timeout=20.0):
         args += ["-p", p]
     proc = processes.start(name, "usv_formation.ros.replay_node", *args)
     rc = proc.wait(timeout=timeout)
-    assert rc == 0, processes.log(name)
+    log = processes.log(name)
+    assert rc == 0, log
+    assert "no subscriber after" not in log, log  # it did not start before it had met our readers
     if expect is not None:
-        wait_for(lambda: len(odom) >= expect and len(clock) >= expect, 5.0, what="all replayed messages")
+        assert f"done: {2 * expect} messages in 1 pass(es)" in log, log  # what it published: no more
+        wait_for(lambda: len(odom) >= expect and len(clock) >= expect, 10.0, what="all replayed messages")
     return odom, clock
+
+
+def _publication_order(box):
+    """DDS promises one writer's samples in the order written: the publisher's sequence numbers
+    of what arrived, strictly increasing and without a gap (reliable: nothing lost)."""
+    seq = [i["publication_sequence_number"] for i in box.infos]
+    assert seq == list(range(seq[0], seq[0] + len(seq))), seq
+    return seq
 
 
 def test_replay_node_replays_in_order_at_the_recorded_timing(processes, probe, tmp_path):
@@ -482,12 +564,14 @@ def test_replay_node_replays_in_order_at_the_recorded_timing(processes, probe, t
             pytest.fail(f"replayed {len(got)} odometry messages, want {len(want_odom)}; first difference at {i}: "
                         f"got {show[0]}, want {show[1]}")
         assert [bytes(m) for _, m in clock] == want_clock
-        arrivals = np.array([t for t, _ in odom])
-        gaps = np.diff(arrivals)
-        # arrival times carry the subscriber's scheduling jitter on a loaded 2-core machine,
-        # so single gaps get a wide band; the spans below average over nine gaps
+        _publication_order(odom), _publication_order(clock)
+        # the timing is the node's: the writer's source timestamps (taken when it published),
+        # not when this process's executor thread got round to each message
+        sent = np.array([i["source_timestamp"] for i in odom.infos]) * 1e-9
+        gaps = np.diff(sent)
+        assert np.all(gaps > 0.0), gaps
         assert np.median(gaps) == pytest.approx(0.15 / rate, rel=0.35), gaps
-        spans[rate] = arrivals[-1] - arrivals[0]
+        spans[rate] = sent[-1] - sent[0]
         odom.close()  # the next round gets fresh inboxes
         clock.close()
     assert spans[1.0] == pytest.approx(9 * 0.15, rel=0.25)
@@ -499,21 +583,26 @@ def test_replay_node_start_offset_and_loop(processes, probe, tmp_path):
     from usv_formation.ros.bag_reader import read_bag_raw
 
     want_odom = [raw for tp, _, _, raw, _ in read_bag_raw(bag) if tp == "/leader/odom"]
-    # start 0.6 s into the bag: the first four steps (0, 0.15, 0.3, 0.45 s) are skipped
+    # start 0.6 s into the bag: the first four steps (0, 0.15, 0.3, 0.45 s) are skipped (the node
+    # says it published 6 + 6 messages, and all of them have arrived)
     odom, clock = _play(processes, probe, bag, "offset", "start_offset_s:=0.6", "rate:=4.0", expect=6)
-    time.sleep(0.3)
     assert [bytes(m) for _, m in odom] == want_odom[4:]
+    _publication_order(odom)
     odom.close()
     clock.close()
-    # looping (one topic of the two): plays over and over until stopped
+    # looping (one topic of the two): plays over and over until stopped. At 8x, 53 messages a
+    # second: a keep-last-10 reader loses its oldest unread sample whenever this process's
+    # executor thread is held up for ~0.2 s (the chance failure "differs at index 4"); the
+    # inbox is keep-all, so every sample the writer sent after matching it arrives, in order
     box = _inbox(probe, Odometry, "/leader/odom", qos=OBS_QOS, raw=True)
     proc = processes.start("loop", "usv_formation.ros.replay_node", "--ros-args", "-p", f"bag:={bag}",
                            "-p", "loop:=true", "-p", "rate:=8.0", "-p", "wait_for_subscribers_s:=15.0",
                            "-p", "topics:=[/leader/odom]")
     wait_for(lambda: len(box) >= 25, 20.0, what="three passes of a looping replay")
     assert proc.poll() is None
-    got = [bytes(m) for _, m in box[:20]]
-    assert got == want_odom + want_odom
+    got = [bytes(m) for _, m in box[:25]]
+    assert got == want_odom + want_odom + want_odom[:5]
+    assert _publication_order(box)[0] == 1  # from the first sample it wrote
     assert processes.stop(proc) in (0, -2)
 
 
