@@ -26,8 +26,15 @@ def _statuses(bag):
     return [json.loads(m.data) for _, m in read_bag(bag)["/sim/status"]]
 
 
-def test_killed_follower_is_counted_and_a_restarted_one_takes_over(processes, tmp_path):
+def test_killed_follower_is_counted_and_a_restarted_one_takes_over(processes, probe, tmp_path):
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
     bag = tmp_path / "bag"
+    last = {}  # the sim's latest status, as it publishes it (each step)
+    probe.create_subscription(String, "/sim/status", lambda m: last.update(json.loads(m.data)), QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL))
     sc = "triangle_static"
     _node(processes, "leader", "usv_formation.ros.leader_node", scenario=sc, policy="los")
     f2 = _node(processes, "f2", "usv_formation.ros.follower_node", follower_id=2, scenario=sc, policy="forca")
@@ -38,11 +45,19 @@ def test_killed_follower_is_counted_and_a_restarted_one_takes_over(processes, tm
     # (episodes follow one another until max_steps, so the run outlasts the outage: while
     # follower 2 is dead the sim runs unhindered, 450-770 steps in the 4.5-7 s until the restarted
     # node answers, so the run is long enough for the restarted node to answer most of it)
-    # let the formation get going, then kill follower 2 without warning
-    wait_for(lambda: bag.exists(), 30.0, what="the recording to start")
-    time.sleep(3.0)
+    # let the formation get going (steps answered by everyone), then kill follower 2 without
+    # warning; restart it once the sim has declared it dead (and goes on without it)
+    def going():
+        assert sim.poll() is None, processes.log("sim")
+        return last.get("total_steps", 0) >= 100 and not last.get("dead")
+
+    wait_for(going, 90.0, what="100 lockstep steps with every agent alive")
+    assert bag.exists()
     processes.stop(f2, sig=signal.SIGKILL)
-    time.sleep(3.0)
+    dead_at = wait_for(lambda: last.get("dead") == ["follower_2"] and dict(last), 60.0,
+                       what="the sim to declare follower_2 dead")
+    wait_for(lambda: last.get("total_steps", 0) > dead_at["total_steps"] + 5, 60.0,
+             what="the sim to go on without follower_2")
     f2b = _node(processes, "f2b", "usv_formation.ros.follower_node", follower_id=2, scenario=sc, policy="forca")
     sim.wait(timeout=180)
     assert sim.returncode == 0, processes.log("sim")
@@ -69,7 +84,7 @@ def test_killed_follower_is_counted_and_a_restarted_one_takes_over(processes, tm
 
 def test_replaying_a_recorded_run_reproduces_the_topic_stream(processes, tmp_path, ros_env):
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import LaserScan
 
@@ -87,7 +102,9 @@ def test_replaying_a_recorded_run_reproduces_the_topic_stream(processes, tmp_pat
     try:
         node = rclpy.create_node("replay_probe")
         got = {t: [] for t in want}
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+        # keep-all: a keep-last reader would drop unread samples if this loop fell behind
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
         node.create_subscription(Odometry, "/leader/odom", lambda m: got["/leader/odom"].append(m), qos, raw=True)
         node.create_subscription(LaserScan, "/follower_1/scan", lambda m: got["/follower_1/scan"].append(m), qos, raw=True)
         ex = SingleThreadedExecutor()
@@ -97,9 +114,13 @@ def test_replaying_a_recorded_run_reproduces_the_topic_stream(processes, tmp_pat
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and rep.poll() is None:
             ex.spin_once(timeout_sec=0.05)
-        for _ in range(40):  # what was still in flight when the replay ended
-            ex.spin_once(timeout_sec=0.05)
         assert rep.returncode == 0, processes.log("replay")
+        assert "no subscriber after" not in processes.log("replay")  # it played once it had met our readers
+        # the replay waited for our readers before playing and for their acknowledgements before
+        # exiting: everything is in our reader queues; take it
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and any(len(got[t]) < len(want[t]) for t in want):
+            ex.spin_once(timeout_sec=0.05)
         for t in want:
             assert [bytes(m) for m in got[t]] == want[t], t
         node.destroy_node()
