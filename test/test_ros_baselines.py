@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from ros_domains import module_domain  # noqa: E402  (test/ is on sys.path)
 import math
-import time
 
 import numpy as np
 import pytest
@@ -24,7 +23,7 @@ from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
 
-from conftest import wait_for  # noqa: E402
+from conftest import first_answer, wait_for  # noqa: E402
 from usv_formation.core.guidance import LOSLeader, SteeringParams  # noqa: E402
 from usv_formation.core.senses import FollowerSenses  # noqa: E402
 from usv_formation.policies.engine import engine_followers  # noqa: E402
@@ -169,12 +168,15 @@ def test_dwa_leader_node_answers_with_the_core_command(processes, probe):
     ranges = np.full(24, 60.0)
     ranges[[0, 1, 23]] = [15.0, 15.5, 15.5]  # a wall 15 m ahead
     st = convert.stamp_from_seconds(2.0)
+    # (no scenario: the node holds the observation until it has a goal, whichever comes first)
     p_goal.publish(convert.goal_msg(st, goal))
-    time.sleep(0.3)
     scan = convert.scan_msg(st, "leader", ranges)
-    p_odom.publish(convert.odom_msg(st, "leader", eta, nu))
-    p_scan.publish(scan)
-    cmd = wait_for(lambda: _cmd_for(box, 2.0), 15.0, what="leader/cmd stamped 2.0 s")
+
+    def observe():
+        p_odom.publish(convert.odom_msg(st, "leader", eta, nu))
+        p_scan.publish(scan)
+
+    cmd = first_answer(observe, lambda: _cmd_for(box, 2.0), what="leader/cmd stamped 2.0 s")
     rudder, speed = convert.parse_cmd(cmd)
     o = leader_senses_from_msgs(_wire(convert.odom_msg(st, "leader", eta, nu)), _wire(scan), goal, None)
     ref_r, ref_s, plan = dwa_command(o.eta, o.nu, o.ranges, o.goal, 4.0, 10.0, DWAParams.from_file(), STEER, 0.5,
@@ -198,10 +200,13 @@ def test_fapf_follower_node_answers_with_the_core_command(processes, probe):
     ranges[6] = 4.0  # something close abeam to port
     st = convert.stamp_from_seconds(3.0)
     scan = convert.scan_msg(st, "follower_2", ranges)
-    p_lead.publish(convert.odom_msg(st, "leader", lead_eta, lead_nu))
-    p_odom.publish(convert.odom_msg(st, "follower_2", eta, nu))
-    p_scan.publish(scan)
-    cmd = wait_for(lambda: _cmd_for(box, 3.0), 15.0, what="follower_2/cmd stamped 3.0 s")
+
+    def observe():
+        p_lead.publish(convert.odom_msg(st, "leader", lead_eta, lead_nu))
+        p_odom.publish(convert.odom_msg(st, "follower_2", eta, nu))
+        p_scan.publish(scan)
+
+    cmd = first_answer(observe, lambda: _cmd_for(box, 3.0), what="follower_2/cmd stamped 3.0 s")
     rudder, speed = convert.parse_cmd(cmd)
     # what the node reads from these messages, after the wire (a LaserScan's angles and ranges are float32)
     o = follower_senses_from_msgs(_wire(convert.odom_msg(st, "follower_2", eta, nu)), _wire(scan),

@@ -24,7 +24,7 @@ torch = pytest.importorskip("torch")
 
 from rclpy.serialization import deserialize_message  # noqa: E402
 
-from conftest import wait_for  # noqa: E402
+from conftest import first_answer, wait_for  # noqa: E402
 from usv_formation.core.guidance import SteeringParams  # noqa: E402
 from usv_formation.core.rewards import load_reward_params  # noqa: E402
 from usv_formation.core.scenario import load_scenario  # noqa: E402
@@ -468,8 +468,6 @@ def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):
     """Odometry, scan, joint state, goal and status of one stamp arrive in any order (DDS orders
     per topic only): the node answers when the last of them is in, once, with what the policy
     gives in-process on the same messages, its memory carried from the previous step."""
-    import time
-
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState, LaserScan
@@ -495,6 +493,13 @@ def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):
     ref = make_leader_policy("gppo", LEADER_CTX, cruise_speed=4.0, goal_radius=5.0)
     orders = [["joint_states", "goal", "status", "scan", "odom"], ["odom", "status", "scan", "goal", "joint_states"],
               ["joint_states", "odom", "status", "scan", "goal"], ["goal", "joint_states", "odom", "scan", "status"]]
+    from rclpy.duration import Duration
+
+    def delivered(pub):
+        # acknowledged by the node's reader: in its queue before the next message goes out, so
+        # the order below is the order of arrival (DDS alone orders only within one topic)
+        assert pub.wait_for_all_acked(Duration(seconds=10.0)), f"{pub.topic_name}: not acknowledged"
+
     for k, order in enumerate(orders):
         odom, scan = _msgs(w, 0, 0, k)
         st = odom.header.stamp
@@ -502,18 +507,39 @@ def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):
                 "goal": cv.goal_msg(st, w.goal[0]),
                 "status": String(data=json.dumps({"stamp_ns": cv.ns_from_stamp(st), "episode": 1}))}
         want = ref.act(leader_senses_from_msgs(odom, scan, w.goal[0], msgs["joint_states"]))[0]
+        # first a decoy: every message but the last of the order, 0.25 s later, never completed;
+        # each topic reaches the node in publication order, so by the time the real observation
+        # is answered the node has taken the decoy's messages, and an answer to the decoy (one
+        # publisher: DDS keeps its order) would have come before
+        d_st = cv.stamp_from_ns(cv.ns_from_stamp(st) + 250_000_000)
+        d_odom, d_scan = _msgs(w, 0, 0, k)
+        d_odom.header.stamp = d_scan.header.stamp = d_st
+        decoy = {"odom": d_odom, "scan": d_scan, "joint_states": cv.joint_state_msg(d_st, "leader", 0.0),
+                 "goal": cv.goal_msg(d_st, w.goal[0]),
+                 "status": String(data=json.dumps({"stamp_ns": cv.ns_from_stamp(d_st), "episode": 1}))}
         for name in order[:-1]:
-            pubs[name].publish(msgs[name])
-        time.sleep(0.5)
-        assert not [m for m in box if cv.ns_from_stamp(m.header.stamp) == cv.ns_from_stamp(st)], \
-            f"answered step {k} before its {order[-1]} arrived"
-        pubs[order[-1]].publish(msgs[order[-1]])
-        cmd = wait_for(lambda: [m for m in box if cv.ns_from_stamp(m.header.stamp) == cv.ns_from_stamp(st)], 10.0,
-                       what=f"leader/cmd of step {k}")
-        assert len(cmd) == 1
+            pubs[name].publish(decoy[name])
+            delivered(pubs[name])
+        def send():
+            for name in order:
+                pubs[name].publish(msgs[name])
+                delivered(pubs[name])
+
+        def answer():
+            return [m for m in box if cv.ns_from_stamp(m.header.stamp) == cv.ns_from_stamp(st)]
+
+        if k == 0:  # the handshake (conftest.first_answer): a repeat gets the same command, unstepped
+            cmd = first_answer(send, answer, what="leader/cmd of step 0")
+        else:
+            send()
+            cmd = wait_for(answer, 10.0, what=f"leader/cmd of step {k}")
+            assert len(cmd) == 1
+        assert not [m for m in box if cv.ns_from_stamp(m.header.stamp) == cv.ns_from_stamp(d_st)], \
+            f"answered the decoy of step {k}, which never had its {order[-1]}"
+        assert len({cv.parse_cmd(m) for m in cmd}) == 1
         assert cv.parse_cmd(cmd[0]) == (pytest.approx(want[0], abs=1e-6), pytest.approx(want[1], abs=1e-6))
         w.step(np.c_[[[want[0]]], np.zeros((1, 3))], np.c_[[[want[1]]], np.zeros((1, 3))])
-    assert w.vessels.rudder[0, 0] != 0.0 and len(box) == len(orders)
+    assert w.vessels.rudder[0, 0] != 0.0 and len({cv.ns_from_stamp(m.header.stamp) for m in box}) == len(orders)
 
 
 @pytest.mark.parametrize("module, policy", [("usv_formation.ros.leader_node", "gppo"),
