@@ -137,7 +137,9 @@ def test_trainer_node_learns_gppo_from_two_lockstep_sims(processes, probe, tmp_p
     ckpt_msgs = []
     probe.create_subscription(String, "/trainer/checkpoint", lambda m: ckpt_msgs.append(m.data), CHECKPOINT_QOS)
 
-    sims = {ns: processes.start(f"sim{ns.replace('/', '_')}", SIM, *_args(ns, scenario=str(scenario), seed=s))
+    sim_bags = {ns: tmp_path / f"sim{ns.replace('/', '_')}_bag" for ns in ("/w1", "/w2")}
+    sims = {ns: processes.start(f"sim{ns.replace('/', '_')}", SIM, *_args(ns, scenario=str(scenario), seed=s,
+                                                                            record=str(sim_bags[ns])))
             for ns, s in (("/w1", 0), ("/w2", 100))}
     trainer = processes.start("trainer", TRAINER, *_args(
         algorithm="gppo", namespaces="[/w1,/w2]", rollout_steps=T, total_steps=4 * T, seed=seed, out=str(out),
@@ -175,6 +177,32 @@ def test_trainer_node_learns_gppo_from_two_lockstep_sims(processes, probe, tmp_p
             obs_stamps = {convert.ns_from_stamp(m.header.stamp) for _, m in msgs[f"{ns}/{v}/odom"]}
             assert {convert.ns_from_stamp(c.header.stamp) for c in cmds} <= obs_stamps
     assert len(msgs["/trainer/checkpoint"]) == 2  # checkpoint_every 1: one per update
+
+    # (a') attribution: what the trainer took in under each namespace is what that sim sent, and
+    # what it sent there is what that sim received (the sims record both; seeds 0 and 100 give
+    # different arenas, so the other sim's scans differ)
+    for ns, proc in sims.items():
+        assert processes.stop(proc) in (0, -2), processes.log("sim" + ns.replace("/", "_"))
+    own = {ns: read_bag(b) for ns, b in sim_bags.items()}
+
+    def by_stamp(items):
+        return {convert.ns_from_stamp(m.header.stamp): m for _, m in items}
+
+    differ = 0
+    for ns, other in (("/w1", "/w2"), ("/w2", "/w1")):
+        for v in ("leader", "follower_1", "follower_2"):
+            sent, theirs = by_stamp(own[ns][f"{ns}/{v}/scan"]), by_stamp(own[other][f"{other}/{v}/scan"])
+            got = by_stamp(msgs[f"{ns}/{v}/scan"])
+            assert got.keys() <= sent.keys(), (ns, v)
+            for k, m in got.items():
+                assert list(m.ranges) == list(sent[k].ranges), (ns, v, k)
+                differ += k in theirs and list(m.ranges) != list(theirs[k].ranges)
+            cmds_out = [(convert.ns_from_stamp(m.header.stamp), tuple(m.position), tuple(m.velocity))
+                        for _, m in msgs[f"{ns}/{v}/cmd"]]
+            cmds_in = {(convert.ns_from_stamp(m.header.stamp), tuple(m.position), tuple(m.velocity))
+                       for _, m in own[ns][f"{ns}/{v}/cmd"]}
+            assert set(cmds_out) <= cmds_in, (ns, v)  # every answer reached its own sim
+    assert differ > 10  # the comparison tells the two worlds apart
 
     # (b) the weights moved away from the initial ones (the same seed gives the same initial network)
     torch.manual_seed(seed)
