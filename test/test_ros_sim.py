@@ -66,6 +66,7 @@ class Agent:
         self.vessels = list(vessels)
         self.command = command or (lambda v, stamp: cv.cmd_msg(stamp, *CMDS[v]))
         self.muted: set[str] = set()
+        self.unanswered: dict[str, set[int]] = {v: set() for v in self.vessels}  # stamps seen while muted
         self.odom: dict[str, dict[int, tuple]] = {v: {} for v in self.vessels}
         self.latest: dict[str, object] = {v: None for v in self.vessels}
         self.statuses: list[dict] = []
@@ -85,6 +86,8 @@ class Agent:
         self.latest[v] = msg.header.stamp
         if v not in self.muted:
             self.answer(v)
+        else:
+            self.unanswered[v].add(ns)
 
     def answer(self, v, stamp=None):
         stamp = stamp if stamp is not None else self.latest[v]
@@ -184,7 +187,9 @@ def test_lockstep_waits_for_all_and_matches_engine(processes, ns, make_agent):
 
     # a vessel that does not answer holds the step (timeout is 5 s: no miss in this window)
     agent.muted.add("follower_2")
-    agent.spin_for(0.3)
+    # held once the sim's status is that of an observation follower_2 got and did not answer
+    agent.spin_until(lambda: agent.status.get("stamp_ns") in agent.unanswered["follower_2"], 10,
+                     "the step that waits for follower_2")
     held = agent.status["total_steps"]
     agent.spin_for(1.0)
     assert agent.status["total_steps"] == held, "the sim stepped without follower_2's answer"
