@@ -1,0 +1,157 @@
+"""A model-predictive follower on the senses: the place-keeping law, modified where the model predicts a hit.
+
+Not the paper's; our teacher for the learned followers' warm start and a baseline of its own
+(``--policy mpc``, ``follower_node policy:=mpc``). It is simulation-based MPC in the manner of
+Johansen, Perez & Cristofaro (2016): a nominal guidance law and a small set of modifications
+of it, each simulated over a horizon, the cheapest one applied, again every control period.
+Per follower:
+
+1. **Obstacles**: discs fitted to the clusters of the own lidar returns, each moving with the
+   velocity its cluster showed over successive scans (:class:`~usv_formation.policies.scan_tracker.ScanTracker`);
+   other followers are such discs too (there is no follower-to-follower channel).
+2. **Nominal law**: :func:`usv_formation.core.guidance.place_command` toward the expected
+   position (eqs. 2-3, from the leader's odometry), the leader carried forward at its current
+   velocity over the horizon; the heading through the PD rudder law.
+3. **Modifications**: a course offset (``COURSE_OFFSETS_DEG``) and a speed factor
+   (``SPEED_FACTORS``), held over the horizon, applied to the law in closed loop and
+   simulated through the real 3-DOF vessel model (:class:`~usv_formation.core.vessel.VesselBatch`,
+   the own pose, body velocity and actual rudder as start, a coarser physics substep).
+4. **Cost**: a penalty growing as a predicted disc comes inside ``safety_m`` and a prohibitive
+   one inside the hull radius plus ``hit_margin_m`` (barely discounted over the horizon), the
+   size of the modification, the distance to the place at the horizon's end, and a cost of
+   switching modification (so that it does not dither between passing left and right).
+
+It senses nothing a ``follower_node`` does not: own odometry, rudder and scan, the leader's
+odometry, and its offset from the scenario.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from ..core.guidance import PlaceKeeping, heading_rudder, place_command
+from ..core.params import ParameterError
+from ..core.scan_orca import place_from_leader
+from ..core.senses import FollowerSenses
+from ..core.vessel import VesselBatch, body_to_world
+from .base import FollowerContext, FollowerPolicy
+from .registry import register_follower_policy
+from .scan_tracker import ScanTracker
+
+__all__ = ["MPCFollowerPolicy", "COURSE_OFFSETS_DEG", "SPEED_FACTORS"]
+
+COURSE_OFFSETS_DEG = (-90.0, -60.0, -40.0, -20.0, 0.0, 20.0, 40.0, 60.0, 90.0)
+SPEED_FACTORS = (0.0, 0.5, 1.0, 1.4)
+
+
+def _positive(name, value):
+    if not (np.isfinite(value) and value > 0):
+        raise ParameterError(f"parameter '{name}' must be a positive number, got {value!r}")
+    return float(value)
+
+
+@register_follower_policy("mpc")
+class MPCFollowerPolicy(FollowerPolicy):
+    """The model-predictive follower (module docstring)."""
+
+    options = {
+        "horizon_s": (10.0, float, "s; prediction horizon of every modification"),
+        "safety_m": (10.0, float, "m; a predicted disc closer than this costs"),
+        "hit_margin_m": (0.75, float, "m added to the hull radius for a predicted hit"),
+    }
+    needs_rudder = True
+
+    def __init__(self, ctx: FollowerContext, n_envs: int = 1, *, horizon_s: float = 10.0, safety_m: float = 10.0,
+                 hit_margin_m: float = 0.75, rollout_dt: float = 0.25, near_weight: float = 100.0,
+                 place_keeping: PlaceKeeping | None = None, nominal_only: bool = False, **_ignored):
+        self.ctx = ctx
+        self.n_envs = int(n_envs)
+        self.dt = float(ctx.time_step)
+        self.horizon = max(1, int(round(_positive("horizon_s", horizon_s) / self.dt)))
+        self.safety = _positive("safety_m", safety_m)
+        if not (np.isfinite(hit_margin_m) and hit_margin_m >= 0):
+            raise ParameterError(f"parameter 'hit_margin_m' must be >= 0 m, got {hit_margin_m!r}")
+        self.r_hit = float(ctx.fp.vessel_radius) + float(hit_margin_m)
+        self.w_near = float(near_weight)
+        self.pk = place_keeping or PlaceKeeping()
+        self.steering = replace(ctx.steering, heading_gain=self.pk.heading_gain, yaw_rate_gain=self.pk.yaw_rate_gain)
+        mods = [(0.0, 1.0)] if nominal_only else list(itertools.product(COURSE_OFFSETS_DEG, SPEED_FACTORS))
+        self.mods = np.array([(math.radians(a), f) for a, f in mods])  # (K, 2)
+        self.nominal = int(np.flatnonzero((self.mods[:, 0] == 0) & (self.mods[:, 1] == 1.0))[0])
+        self.rollout_vp = replace(ctx.vp, physics_dt=float(rollout_dt))
+        self.tracker = ScanTracker((self.n_envs, ctx.n_followers), self.dt)
+        self.prev = np.full((self.n_envs, ctx.n_followers), self.nominal, dtype=np.int64)
+        self._batch: VesselBatch | None = None
+
+    def reset(self, env_mask=None) -> None:
+        self.tracker.reset(env_mask)
+        if env_mask is None:
+            self.prev[:] = self.nominal
+        else:
+            self.prev[np.asarray(env_mask, dtype=bool)] = self.nominal
+
+    def _command(self, eta, nu, place, chi, lead_v, mods):
+        psi_d, v = place_command(eta, nu, place, chi, lead_v, self.steering, self.pk)
+        rudder, _ = heading_rudder(eta[..., 2], nu[..., 2], psi_d + mods[..., 0], self.steering)
+        return rudder, np.clip(v * mods[..., 1], 0.0, self.steering.max_speed)
+
+    def plan(self, senses: FollowerSenses) -> dict:
+        """Every modification's cost parts and first command for ``senses`` (tests look inside)."""
+        s = senses
+        E, F = s.shape
+        c = self.ctx
+        cen, rad, cvel, on = self.tracker.update(s.eta, s.ranges, s.range_max)
+        chi, expected, lead_v = place_from_leader(s.leader_eta, s.leader_nu, c.offsets_d, c.offsets_theta,
+                                                  c.fp.min_course_speed)
+        N, H, K = E * F, self.horizon, len(self.mods)
+        M = N * K
+        if self._batch is None or self._batch.n_envs != M:
+            self._batch = VesselBatch(self.rollout_vp, M, 1)
+        b = self._batch
+        b.eta[:, 0] = np.repeat(s.eta.reshape(N, 3), K, axis=0)
+        b.nu[:, 0] = np.repeat(s.nu.reshape(N, 3), K, axis=0)
+        b.rudder[:, 0] = np.repeat(np.asarray(s.rudder, float).reshape(N), K)
+        b.surge_integral[:] = 0.0
+        b.thrust[:] = 0.0
+        place0 = np.repeat(expected.reshape(N, 2), K, axis=0)
+        lv = np.repeat(np.repeat(lead_v, F, axis=0), K, axis=0)
+        chi_m = np.repeat(np.repeat(chi, F), K)
+        mods = np.tile(self.mods, (N, 1))
+        first = None
+        pos = np.empty((H, N, K, 2))
+        for h in range(H):
+            place = place0 + lv * (h * self.dt)
+            rud, spd = self._command(b.eta[:, 0], b.nu[:, 0], place, chi_m, lv, mods)
+            if first is None:
+                first = np.stack([rud, spd], axis=-1).reshape(N, K, 2)
+            b.step(rud[:, None], spd[:, None], self.dt)
+            pos[h] = b.eta[:, 0, :2].reshape(N, K, 2)
+        t = self.dt * np.arange(1, H + 1)
+        end_place = (place0 + lv * (H * self.dt)).reshape(N, K, 2)
+        end_err = np.hypot(*(pos[-1] - end_place).transpose(2, 0, 1))
+        # predicted discs (H, N, C, 2); clearance of every modification (H, N, K)
+        q = cen.reshape(N, -1, 2)[None] + cvel.reshape(N, -1, 2)[None] * t[:, None, None, None]
+        onf = on.reshape(N, -1)
+        d = np.hypot(pos[:, :, :, None, 0] - q[:, :, None, :, 0], pos[:, :, :, None, 1] - q[:, :, None, :, 1]) \
+            - rad.reshape(N, -1)[None, :, None, :]
+        d = np.where(onf[None, :, None, :], d, np.inf).min(axis=-1)
+        near = np.clip(self.safety - d, 0.0, None) / self.safety
+        # barely discounted: a hit late in the horizon is as real as an early one, and the hull
+        # needs most of the horizon to turn away
+        coll = np.tensordot(0.97 ** np.arange(H), self.w_near * near ** 2 + 1e4 * (d < self.r_hit), axes=(0, 0))
+        size = 4.0 * np.abs(self.mods[:, 0]) / math.pi + 2.0 * np.abs(1.0 - self.mods[:, 1])
+        switch = (np.arange(K)[None, :] != self.prev.reshape(N, 1)) * 1.0
+        cost = coll + size[None, :] + switch
+        return {"cost": cost, "collision": coll, "end_error": end_err, "min_distance": d.min(axis=0),
+                "first": first, "positions": pos, "expected": expected, "shape": (E, F)}
+
+    def act(self, senses: FollowerSenses) -> np.ndarray:
+        p = self.plan(senses)
+        E, F = p["shape"]
+        best = p["cost"].argmin(axis=-1)
+        self.prev = best.reshape(E, F)
+        return p["first"][np.arange(E * F), best].reshape(E, F, 2)
