@@ -1,0 +1,100 @@
+"""How much of the model-predictive follower's shortfall is perception: the same planner on its
+scan tracker (what a vessel senses) and on the true obstacle and fellow-follower states.
+
+    python bench/mpc_perception_gap.py --episodes 40 --seed 900000 --obstacles 5 [--json out.json]
+
+The second run is a diagnostic, not a policy: it hands the planner the world's circles and the
+other followers' true positions and velocities (no node could), so that the failure table
+separates what the tracker costs from what the planner and the task cost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from follower_failures import table  # noqa: E402
+
+from usv_formation.learn import evaluate as ev  # noqa: E402
+from usv_formation.policies import mpc  # noqa: E402
+
+
+class TrueDiscs:
+    """Stands in for ScanTracker: every circle and every other follower's hull (radius 2.4 m)
+    at its true position and velocity, for every follower of the world it is bound to."""
+
+    world = None
+
+    def __init__(self, *args, **kwargs):
+        pass
+
+    def reset(self, env_mask=None):
+        pass
+
+    def update(self, eta, ranges, range_max):
+        w = TrueDiscs.world
+        E, F = eta.shape[:2]
+        C = w.n_circles
+        cen = np.zeros((E, F, C + F, 2))
+        rad = np.zeros((E, F, C + F))
+        vel = np.zeros((E, F, C + F, 2))
+        on = np.zeros((E, F, C + F), dtype=bool)
+        cen[:, :, :C] = w.circles[:, None, :, :2]
+        rad[:, :, :C] = w.circles[:, None, :, 2]
+        vel[:, :, :C] = w.circle_vel[:, None]
+        on[:, :, :C] = w.circles[:, None, :, 2] > 0
+        cen[:, :, C:] = w.vessels.eta[:, None, 1:, :2]
+        rad[:, :, C:] = 2.4
+        vel[:, :, C:] = w.obs["velocity"][:, None, 1:, :2]
+        on[:, :, C:] = True
+        on[:, np.arange(F), C + np.arange(F)] = False
+        return cen, rad, vel, on
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--followers", type=int, default=6)
+    ap.add_argument("--obstacles", type=int, default=5)
+    ap.add_argument("--episodes", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=900_000)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    out = {}
+    real_tracker = mpc.ScanTracker
+    from usv_formation.learn import mappo
+
+    orig = mappo.make_formation_task
+    for label in ("scan tracker", "true states"):
+        if label == "true states":
+            mpc.ScanTracker = TrueDiscs
+
+            def bound(*args, **kwargs):
+                task = orig(*args, **kwargs)
+                TrueDiscs.world = task.world
+                return task
+
+            mappo.make_formation_task = bound
+        try:
+            res = ev.evaluate_followers("mpc", n_followers=a.followers, obstacles=a.obstacles, episodes=a.episodes,
+                                        seed=a.seed)
+        finally:
+            mpc.ScanTracker, mappo.make_formation_task = real_tracker, orig
+        rows = table(res)
+        out[label] = {"success_rate": res["success_rate"], "table": rows}
+        print(f"mpc on {label}: success {res['success_rate']:.3f}; " +
+              ", ".join(f"{k} {v['rate']:.3f}" for k, v in rows.items() if v["count"]), flush=True)
+    if a.json:
+        Path(a.json).write_text(json.dumps({"command": "python bench/mpc_perception_gap.py " + " ".join(sys.argv[1:]),
+                                            **out}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
