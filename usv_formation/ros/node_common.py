@@ -1,12 +1,21 @@
 """Machinery shared by the policy nodes (and the trainer): QoS, typed parameters, joining one
 step's messages by stamp, the sim's status and episode boundaries, and running a node.
 
+Every node runs on ``rclpy.experimental.EventsExecutor`` (:func:`make_executor`, chosen with
+the environment variable ``USV_ROS_EXECUTOR``: ``events``, the default, or ``single`` for rclpy's
+SingleThreadedExecutor), driven by :func:`spin_until`, a ``spin_once`` loop. Why not
+``executor.spin()``: with rclpy 7.1.x from PyPI the EventsExecutor's ``spin()`` delivered no
+subscription callbacks and ignored SIGINT/SIGTERM, and it refuses guard conditions; its
+``spin_once(timeout)`` works, and a loop of it ends when the context is shut down (rclpy's own
+signal handlers do that for SIGINT and SIGTERM) or when the node's own stop flag is set.
+
 Nothing here knows a policy; node modules import this, never each other.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any, Callable
@@ -212,14 +221,71 @@ def make_policy(registry, name: str, ctx, node: Node | None = None, **options):
         raise ParameterError(str(e)) from None
 
 
-def run_node(node_factory: Callable[[], Node], name: str, args=None, run: Callable[[Node], None] = rclpy.spin) -> int:
-    """Init rclpy, build the node, ``run`` it (spin, by default) until it returns or Ctrl-C /
-    shutdown; a :class:`ParameterError` while building it is reported on stderr, naming the
-    parameter, and gives exit status 2."""
+EXECUTOR_ENV = "USV_ROS_EXECUTOR"
+EXECUTORS = ("events", "single")
+#: longest a spin_once waits: bounds how late a stop flag set by a Python signal handler is seen
+#: while no event comes (a Python handler runs only between spin_once calls)
+SPIN_TIMEOUT_S = 0.1
+
+
+def executor_name() -> str:
+    """The executor ``USV_ROS_EXECUTOR`` asks for (default ``events``); anything else is an error
+    naming the variable, its value and the allowed ones."""
+    name = os.environ.get(EXECUTOR_ENV, "").strip().lower() or "events"
+    if name not in EXECUTORS:
+        raise ParameterError(f"environment variable {EXECUTOR_ENV} = {os.environ[EXECUTOR_ENV]!r}: "
+                             f"allowed are {list(EXECUTORS)}")
+    return name
+
+
+def make_executor(context=None):
+    """The node's executor: ``rclpy.experimental.EventsExecutor`` (fewer wake-ups and no wait-set
+    rebuild per callback: the SingleThreadedExecutor walks every publisher's QoS event handlers on
+    each spin) or, with ``USV_ROS_EXECUTOR=single`` or an rclpy without it, the SingleThreadedExecutor."""
+    if executor_name() == "events":
+        try:
+            from rclpy.experimental import EventsExecutor  # noqa: PLC0415
+        except ImportError:  # an rclpy before the experimental executor: the classic one still works
+            pass
+        else:
+            return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+
+    return SingleThreadedExecutor(context=context)
+
+
+def spin_until(executor, done: Callable[[], bool], after_each: Callable[[], None] | None = None,
+               timeout_s: float = SPIN_TIMEOUT_S) -> None:
+    """``spin_once`` until ``done()`` or the context is shut down; ``after_each`` runs after every
+    ``spin_once``. Raises what ``spin_once`` raises (ExternalShutdownException when the context
+    goes down during a wait, KeyboardInterrupt from rclpy's default SIGINT handling)."""
+    ctx = executor.context
+    while not done() and ctx.ok():
+        executor.spin_once(timeout_sec=timeout_s)
+        if after_each is not None:
+            after_each()
+
+
+def spin(node: Node) -> None:
+    """``rclpy.spin`` for one node, on :func:`make_executor`'s executor."""
+    executor = make_executor(node.context)
+    executor.add_node(node)
+    try:
+        spin_until(executor, lambda: False)
+    finally:
+        executor.shutdown()
+
+
+def run_node(node_factory: Callable[[], Node], name: str, args=None, run: Callable[[Node], None] = spin) -> int:
+    """Init rclpy, build the node, ``run`` it (:func:`spin`, by default) until it returns or Ctrl-C /
+    SIGTERM / shutdown (rclpy's own signal handlers: SIGTERM shuts the context down, SIGINT too and
+    raises KeyboardInterrupt; both end the node with exit status 0); a :class:`ParameterError`
+    while building it is reported on stderr, naming the parameter, and gives exit status 2."""
     rclpy.init(args=args)
     node = None
     try:
         try:
+            executor_name()  # a bad USV_ROS_EXECUTOR is refused before anything is built
             node = node_factory()
         except ParameterError as e:
             print(f"{name}: {e}", file=sys.stderr, flush=True)

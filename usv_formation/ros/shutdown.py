@@ -1,8 +1,12 @@
 """Clean stops for nodes that must finish their work (close a bag, save a checkpoint).
 
-Their SIGINT/SIGTERM handlers only set a flag and wake the executor through a guard
-condition; the node's own loop then ends and the node closes what it holds, so no
-KeyboardInterrupt can land in the middle of a bag write or a checkpoint save.
+Their SIGINT/SIGTERM handlers only set a flag; the node's own ``spin_once`` loop
+(:func:`usv_formation.ros.node_common.spin_until`) sees it after the current ``spin_once``
+returns (with an event, or at its timeout while idle), ends, and the node closes what it
+holds, so no KeyboardInterrupt can land in the middle of a bag write or a checkpoint save.
+No guard condition wakes the loop: the EventsExecutor of rclpy 7.1.x refuses them ("Guard
+conditions not supported"), and a Python signal handler runs only between ``spin_once`` calls
+anyway, so the short timeout is what bounds the delay.
 """
 
 from __future__ import annotations
@@ -16,15 +20,9 @@ class StopRequest:
 
     def __init__(self):
         self.requested = False
-        self.guard = None  # a guard condition of the node, triggered to wake its executor
 
     def __call__(self, signum, frame):  # runs in the main thread between bytecodes: only set flags
         self.requested = True
-        if self.guard is not None:
-            try:
-                self.guard.trigger()
-            except Exception:  # pragma: no cover - the node may be going away already
-                pass
 
     def install(self) -> dict:
         self.requested = False

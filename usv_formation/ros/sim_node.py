@@ -36,7 +36,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -47,7 +47,9 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from ..core.params import ParameterError
 from . import convert as cv
+from .node_common import executor_name, make_executor, spin_until
 from .shutdown import StopRequest, single_numba_thread
 from .sim_session import PARAMETERS, REPUBLISH_S, SimConfigError, SimSession, check_config, check_value
 
@@ -252,27 +254,28 @@ def main(args=None) -> int:
     """Console script ``sim_node``; returns the exit status (0 clean, 2 bad parameters)."""
     # Own SIGINT/SIGTERM handlers that only set a flag: the loop then ends, the bag is closed
     # and metadata.yaml written; no KeyboardInterrupt can land in the middle of a bag write.
+    # The flag is seen after the spin_once that is running (at most SPIN_TIMEOUT_S while idle).
     single_numba_thread()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     old = _stop.install()
-    node = None
+    node = executor = None
     code = 0
     try:
+        executor_name()
         node = SimNode()
-        _stop.guard = node.create_guard_condition(lambda: None)
-        executor = SingleThreadedExecutor()
+        executor = make_executor(node.context)
         executor.add_node(node)
-        while not node.done and not _stop.requested and rclpy.ok():
-            executor.spin_once(timeout_sec=0.25)
+        spin_until(executor, lambda: node.done or _stop.requested)
         if node.done and node.exit_reason:
             node.linger()
-    except SimConfigError as exc:
+    except (SimConfigError, ParameterError) as exc:
         print(f"sim_node: error: {exc}", file=sys.stderr, flush=True)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        _stop.guard = None
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.close()
             node.destroy_node()

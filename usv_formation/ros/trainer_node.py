@@ -21,7 +21,7 @@ import rclpy
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
@@ -36,7 +36,8 @@ from ..core.world import FormationParams
 from ..learn.topic_rollouts import (PARAMETERS, SimRollout, Step, TopicRollouts, TrainerConfigError, check_config,
                                     stack_followers)
 from . import convert
-from .node_common import CHECKPOINT_QOS, CMD_QOS, LATCHED_QOS, OBS_QOS, ObservationMatcher, declare, parse_status, stamp_key
+from .node_common import (CHECKPOINT_QOS, CMD_QOS, LATCHED_QOS, OBS_QOS, ObservationMatcher, declare, executor_name,
+                          make_executor, parse_status, spin_until, stamp_key)
 from .senses import follower_senses_from_msgs, leader_senses_from_msgs
 from .shutdown import StopRequest, single_numba_thread
 
@@ -267,15 +268,13 @@ def main(args=None) -> int:
     single_numba_thread()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     old = _stop.install()
-    node, code = None, 0
+    node, code, executor = None, 0, None
     try:
+        executor_name()
         node = TrainerNode()
-        _stop.guard = node.create_guard_condition(lambda: None)
-        executor = SingleThreadedExecutor()
+        executor = make_executor(node.context)
         executor.add_node(node)
-        while not node.ro.done and not _stop.requested and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-            node.ro.poll()
+        spin_until(executor, lambda: node.ro.done or _stop.requested, after_each=node.ro.poll)
         if _stop.requested and not node.ro.exit_reason:
             node.ro.exit_reason = "signal"
         code = node.ro.exit_code
@@ -285,7 +284,8 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        _stop.guard = None
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             try:
                 node.close()
