@@ -48,7 +48,7 @@ from usv_formation.core.senses import leader_senses  # noqa: E402
 from usv_formation.policies import LeaderContext  # noqa: E402
 from usv_formation.ros.leader_node import make_leader_policy  # noqa: E402
 from usv_formation.ros.node_common import (  # noqa: E402
-    CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeTracker, ObservationMatcher)
+    CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeAnnouncements, EpisodeTracker, ObservationMatcher)
 
 DOMAIN = module_domain(61 + os.getpid() % 20)  # this module's own range (61..80)
 BEAMS = np.arange(convert.N_BEAMS) * convert.ANGLE_INCREMENT
@@ -207,6 +207,19 @@ def test_observation_matcher_joins_by_stamp_and_survives_rewind():
     assert m.add("status", 20, {"episode": 1})[1]["status"] == {"episode": 1}
 
 
+def test_episode_announcements_give_the_episode_of_a_stamp():
+    ann = EpisodeAnnouncements(keep=3)
+    assert not ann and ann.at(0) is None
+    for ep, t in ((1, 0), (2, 50), (3, 90)):
+        ann.add(String(data=json.dumps({"episode": ep, "stamp_ns": t})))
+    assert [ann.at(t)["episode"] for t in (0, 49, 50, 89, 90, 10**12)] == [1, 1, 2, 2, 3, 3]
+    assert ann.add(String(data="not json")) is None and ann.at(90)["episode"] == 3
+    ann.add(String(data=json.dumps({"episode": 4, "stamp_ns": 120})))
+    assert ann.at(10) is None and [k for k, _ in ann.starts] == [50, 90, 120]  # keeps the newest 3
+    ann.add(String(data=json.dumps({"episode": 1, "stamp_ns": 0})))  # a rewound stream: a new run
+    assert [k for k, _ in ann.starts] == [0] and ann.at(100)["episode"] == 1
+
+
 def test_episode_tracker_sees_new_episodes_and_rewinds():
     e = EpisodeTracker()
     assert e.update(0.0, {"episode": 1}) is None and e.update(0.5, {"episode": 1}) is None
@@ -231,7 +244,9 @@ def _scan(t, vessel, ranges=None):
 
 
 def test_leader_node_answers_with_the_stamp_and_turns_toward_the_goal(processes, probe):
-    proc = processes.start("leader", "usv_formation.ros.leader_node", "--ros-args", "-p", "policy:=los")
+    # status_topic: the per-step status join, for a sim that has no sim/episode announcements
+    proc = processes.start("leader", "usv_formation.ros.leader_node", "--ros-args", "-p", "policy:=los",
+                           "-p", "status_topic:=sim/status")
     p_odom = probe.create_publisher(Odometry, "leader/odom", OBS_QOS)
     p_scan = probe.create_publisher(LaserScan, "leader/scan", OBS_QOS)
     p_goal = probe.create_publisher(PoseStamped, "leader/goal", LATCHED_QOS)
@@ -285,6 +300,56 @@ def test_leader_node_answers_with_the_stamp_and_turns_toward_the_goal(processes,
         p_scan.publish(_scan(t, "leader"))
         wait_for(lambda: _cmd_for(box, t), 10.0, what=f"leader/cmd stamped {t} s")
     wait_for(lambda: "new episode (episode 2)" in processes.log("leader"), 5.0, what="the episode-2 reset in the log")
+
+
+def test_leader_node_takes_episodes_and_the_goal_join_from_announcements(processes, probe):
+    """sim/episode, as sim_node announces it: once seen, the goal of the observation's stamp is
+    joined, and an observation belongs to the newest episode announced at or before its stamp.
+    Each announcement is acknowledged before the observations follow, as the sim does it."""
+    from rclpy.duration import Duration
+
+    proc = processes.start("leader", "usv_formation.ros.leader_node", "--ros-args", "-p", "policy:=los")
+    p_episode = probe.create_publisher(String, "sim/episode", LATCHED_QOS)
+    p_odom = probe.create_publisher(Odometry, "leader/odom", OBS_QOS)
+    p_scan = probe.create_publisher(LaserScan, "leader/scan", OBS_QOS)
+    p_goal = probe.create_publisher(PoseStamped, "leader/goal", LATCHED_QOS)
+    box = _inbox(probe, JointState, "leader/cmd")
+    _wait_matched(probe, [p_episode, p_odom, p_scan, p_goal], "/leader/cmd", proc, processes, "leader")
+
+    def announce(episode, t):
+        p_episode.publish(String(data=json.dumps({"episode": episode, "seed": episode - 1, "scenario": "test",
+                                                  "stamp_ns": convert.ns_from_stamp(convert.stamp_from_seconds(t)),
+                                                  "mode": "lockstep"})))
+        assert p_episode.wait_for_all_acked(Duration(seconds=10.0)), "leader_node did not acknowledge sim/episode"
+
+    def goal(t, y):
+        p_goal.publish(convert.goal_msg(convert.stamp_from_seconds(t), [0.0, y]))
+
+    def observe(t):
+        p_odom.publish(_odom(t, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+        p_scan.publish(_scan(t, "leader"))
+        return convert.parse_cmd(wait_for(lambda: _cmd_for(box, t), 10.0, what=f"leader/cmd stamped {t} s"))[0]
+
+    # before any announcement the latest goal counts: due south, starboard rudder
+    goal(0.5, -100.0)
+    p_goal.wait_for_all_acked(Duration(seconds=10.0))
+    assert observe(0.5) < 0.0
+    # announced: the observation at 1.0 waits for the goal stamped 1.0 (due north, port rudder),
+    # it is not answered with the south goal it already holds
+    announce(1, 1.0)
+    p_odom.publish(_odom(1.0, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+    p_scan.publish(_scan(1.0, "leader"))
+    goal(1.0, 100.0)
+    assert convert.parse_cmd(wait_for(lambda: _cmd_for(box, 1.0), 10.0, what="leader/cmd stamped 1.0 s"))[0] > 0.0
+    # episode 2 announced from 2.0 on: 1.5 still belongs to episode 1, 2.0 starts episode 2
+    announce(2, 2.0)
+    goal(1.5, 100.0)
+    observe(1.5)
+    assert "(episode 2)" not in processes.log("leader")  # a reset is logged before its answer goes out
+    goal(2.0, 100.0)
+    observe(2.0)
+    assert processes.log("leader").count("new episode (episode 2): policy reset") == 1
+    assert proc.poll() is None
 
 
 def test_follower_node_answers_with_the_stamp_and_heads_for_its_expected_position(processes, probe):

@@ -477,7 +477,8 @@ def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):
 
     from usv_formation.ros.node_common import CMD_QOS, LATCHED_QOS, OBS_QOS
 
-    proc = processes.start("leader", "usv_formation.ros.leader_node", *_args(policy="gppo", scenario="triangle_static"))
+    proc = processes.start("leader", "usv_formation.ros.leader_node", *_args(policy="gppo", scenario="triangle_static",
+                                                                             status_topic="sim/status"))
     pubs = {"odom": probe.create_publisher(Odometry, "leader/odom", OBS_QOS),
             "scan": probe.create_publisher(LaserScan, "leader/scan", OBS_QOS),
             "joint_states": probe.create_publisher(JointState, "leader/joint_states", OBS_QOS),

@@ -199,10 +199,12 @@ def test_lockstep_waits_for_all_and_matches_engine(processes, ns, make_agent):
     assert st["collided"] == []
     assert st["stamp_ns"] == st["total_steps"] * DT_NS
 
-    # every vessel's odometry at every step, stamped t_k = k * dt, equal to the engine's
+    # every vessel's odometry at every step, stamped t_k = k * dt, equal to the engine's; step n's
+    # odometry went out before its status but on other topics, so it may come after it: wait for it
     n = st["total_steps"]
+    agent.spin_until(lambda: all(n * DT_NS in agent.odom[v] for v in VESSELS), 10, f"the odometry of step {n}")
     for v in VESSELS:
-        assert set(range(0, n * DT_NS + 1, DT_NS)) <= set(agent.odom[v]), f"{v}: missing or extra stamps"
+        assert set(range(0, n * DT_NS + 1, DT_NS)) <= set(agent.odom[v]), f"{v}: missing {sorted(set(range(0, n * DT_NS + 1, DT_NS)) - set(agent.odom[v]))}"
         assert all(ns % DT_NS == 0 for ns in agent.odom[v])
     expected = engine_run(7, n)
     assert_matches_engine(agent.odom, expected, range(n + 1))
@@ -356,6 +358,7 @@ def expected_topics(ns: str) -> dict:
         **{f"{v}/joint_states": "sensor_msgs/msg/JointState" for v in VESSELS},
         "leader/goal": "geometry_msgs/msg/PoseStamped", "formation/expected": "geometry_msgs/msg/PoseArray",
         "world/markers": "visualization_msgs/msg/MarkerArray", "sim/status": "std_msgs/msg/String",
+        "sim/episode": "std_msgs/msg/String",
     }
     return {f"{ns}/{k}": t for k, t in rel.items()} | {"/clock": "rosgraph_msgs/msg/Clock"}
 
@@ -408,6 +411,11 @@ def test_recording_reads_back_and_matches_engine(processes, ns, make_agent, tmp_
     assert abs(mc_odom[n * DT_NS].pose.pose.position.x - odom["leader"][n * DT_NS][0][0]) < 1e-12
     last = json.loads([m for topic, _, m in msgs if topic == f"{ns}/sim/status"][-1].data)
     assert last["total_steps"] == n
+    # one episode, announced once, recorded ahead of its first observation
+    episodes = [(i, json.loads(m.data)) for i, (topic, _, m) in enumerate(msgs) if topic == f"{ns}/sim/episode"]
+    assert [e for _, e in episodes] == [{"episode": 1, "seed": 11, "scenario": "triangle_static", "stamp_ns": 0,
+                                         "mode": "lockstep"}]
+    assert episodes[0][0] < min(i for i, (topic, _, _) in enumerate(msgs) if topic.endswith("/odom"))
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])

@@ -35,6 +35,7 @@ def test_loads_no_rclpy_and_no_message_package():
 class FakeIO:
     def __init__(self):
         self.calls: list[str] = []
+        self.episodes: list[dict] = []
         self.logs: list[tuple[str, str]] = []
 
     def publish_observation(self, record):
@@ -42,6 +43,10 @@ class FakeIO:
 
     def publish_markers(self):
         self.calls.append("markers")
+
+    def announce_episode(self, info):
+        self.calls.append("episode")
+        self.episodes.append(info)
 
     def rearm_timer(self):
         self.calls.append("arm")
@@ -76,7 +81,9 @@ def test_lockstep_answers_misses_dead_agents_and_stale_commands():
     io = FakeIO()
     sim = SimSession(_config(dead_after_misses=2, dead_agent_policy="stop"), io, NAMES)
     sim.start()
-    assert io.calls == ["markers", "obs", "arm"] and sim.vessels == NAMES(3)
+    # the episode is announced before its first observation goes out
+    assert io.calls == ["markers", "episode", "obs", "arm"] and sim.vessels == NAMES(3)
+    assert io.episodes == [{"episode": 1, "seed": 0, "scenario": "triangle_static", "stamp_ns": 0, "mode": "lockstep"}]
     dt = sim.dt_ns
     for i in range(4):
         assert sim.total_steps == 0
@@ -112,6 +119,10 @@ def test_lockstep_answers_misses_dead_agents_and_stale_commands():
     assert sim.total_steps == n and sim.waiting and io.calls[-1] == "republish"
     ok, msg = sim.reset()
     assert ok and msg == "episode 2 started with seed 1" and sim.k == 0 and sim.now_ns == (n + 1) * dt
+    # announced from the stamp of its first observation on, before that observation
+    assert io.episodes[-1] == {"episode": 2, "seed": 1, "scenario": "triangle_static", "stamp_ns": (n + 1) * dt,
+                               "mode": "lockstep"}
+    assert io.calls[-3:] == ["episode", "obs", "arm"]
     sim.command(0, n * dt, lambda: (0.0, 1.0))  # late answer to the ended episode: dropped silently
     assert sim.n_stale == 1
 

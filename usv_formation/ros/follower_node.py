@@ -15,10 +15,13 @@ engine hands it (:mod:`usv_formation.core.senses`)::
 
 An observation is the three messages (four with ``joint_states``) with the same
 ``header.stamp``, gathered in whatever order DDS delivers them; it is answered once (a
-repeated one gets the same command again). Once a ``sim/status`` (``status_topic``) has been
-seen, the status of the same stamp is joined too: it is not a sense but the experiment's
-episode counter, and the policy is reset when the episode number changes or when the stamps
-go backwards (a replayed or restarted stream).
+repeated one gets the same command again). The experiment's episode counter is not a sense:
+it comes from the sim's ``sim/episode`` announcements (``episode_topic``; latched, one per
+episode, acknowledged by this node before the episode's first observation is sent), and the
+policy is reset when the episode an observation belongs to changes or when the stamps go
+backwards (a replayed or restarted stream). With ``status_topic`` set (e.g. ``sim/status``,
+for a sim that only publishes a per-step status) the status of the same stamp is joined as
+well, as before announcements existed.
 
 Parameters:
 
@@ -36,11 +39,12 @@ Parameters:
   ``model`` (default the shipped ``usv_formation/models/<policy>_<F>_followers.pt`` for the
   scenario's F followers; a missing file stops the node with exit status 2 and how to train
   it), ``spacing`` (m), ``emergency_distance`` (m; default the model's training value).
-- ``formation_params``, ``vessel_params`` (files, default the shipped ones); ``status_topic``
-  (string, ``sim/status``; empty: none).
+- ``formation_params``, ``vessel_params`` (files, default the shipped ones); ``episode_topic``
+  (string, ``sim/episode``; empty: none); ``status_topic`` (string, ``''``: none; a per-step
+  JSON status to join by stamp, e.g. ``sim/status``).
 
-QoS: reliable, volatile, keep-last 10 for odometry, scans and commands; the status
-subscription is transient-local like the sim's latched publisher.
+QoS: reliable, volatile, keep-last 10 for odometry, scans and commands; the episode and
+status subscriptions are transient-local like the sim's latched publishers.
 """
 
 from __future__ import annotations
@@ -61,8 +65,9 @@ from ..core.scenario import Scenario
 from ..core.senses import FollowerSenses
 from ..policies import FOLLOWER_POLICIES, FollowerContext, FollowerPolicy
 from . import convert
-from .node_common import (CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeTracker, ObservationMatcher, declare, join_sensed,
-                          load_common_params, load_scenario_param, make_policy, parse_status, run_node)
+from .node_common import (CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeAnnouncements, EpisodeTracker, ObservationMatcher,
+                          declare, join_sensed, load_common_params, load_scenario_param, make_policy, parse_status,
+                          run_node)
 from .senses import follower_senses_from_msgs
 
 __all__ = ["FollowerNode", "follower_offset", "make_follower_policy", "main"]
@@ -129,16 +134,21 @@ class FollowerNode(Node):
             torch.set_num_threads(1)  # one small GRU per step: threads only add latency
         self.policy_name = policy_name
         self._warm_up()
-        status_topic = declare(self, "status_topic", "sim/status", str,
-                               "the sim's JSON status (episode number, stamp); empty: not used")
+        episode_topic = declare(self, "episode_topic", "sim/episode", str,
+                                "the sim's episode announcements (JSON: episode, stamp_ns); empty: not used")
+        status_topic = declare(self, "status_topic", "", str,
+                               "a per-step JSON status (episode number, stamp_ns) to join by stamp; empty: not used")
         self.matcher = ObservationMatcher(["odom", "scan", "leader"]
                                           + (["joint_states"] if self.policy.needs_rudder else []))
         self.episodes = EpisodeTracker()
+        self.announced = EpisodeAnnouncements()
         self._received: dict[str, int] = {}  # messages per source
         self.last_answer: tuple[int, float, float] | None = None
         self.last_senses: FollowerSenses | None = None
         self.n_answered = 0
         self.cmd_pub = self.create_publisher(JointState, f"{v}/cmd", CMD_QOS)
+        if episode_topic:  # first: a SingleThreadedExecutor serves subscriptions in creation order
+            self.create_subscription(String, episode_topic, self.announced.add, LATCHED_QOS)
         if status_topic:
             self.create_subscription(String, status_topic, self._on_status, LATCHED_QOS)
         self.create_subscription(Odometry, f"{v}/odom", lambda m: self._on_obs("odom", m), OBS_QOS)
@@ -179,7 +189,7 @@ class FollowerNode(Node):
             self._publish(odom.header.stamp, *self.last_answer[1:])
             return
         t = convert.seconds_from_stamp(odom.header.stamp)
-        why = self.episodes.update(t, msgs.get("status"))
+        why = self.episodes.update(t, self.announced.at(key) if self.announced else msgs.get("status"))
         if why is not None:
             self.policy.reset()
             self.get_logger().info(f"new episode ({why}): policy reset")

@@ -12,16 +12,19 @@ formation task run on the engine, on the same senses (:mod:`usv_formation.core.s
                                                         policies that observe it (learned ones)
     publishes   leader/cmd   (sensor_msgs/JointState)  [rudder, surge], stamped with the
                                                         stamp of the observation it answers
-    optional    sim/status   (std_msgs/String, JSON)   the sim's episode number and step stamp
+    optional    sim/episode  (std_msgs/String, JSON)   the sim's episode announcements
+                sim/status   (std_msgs/String, JSON)   a per-step status (only with status_topic)
 
 An observation is the ``odom`` and ``scan`` (and, for the learned policies, the ``joint_states``)
 with the same ``header.stamp`` (the sim stamps all observations of step k with t_k; in lockstep
 it waits for the ``cmd`` stamped t_k), gathered by stamp in whatever order DDS delivers them.
-Once a ``sim/status`` has been seen (``sim_node`` publishes odom, scan, goal and status for
-every observation, the status carrying the stamp as ``stamp_ns``), the goal and the status of
-the same stamp are joined too, so that the answer to the first observation of an episode
-already knows that episode's goal and number. Without a status (a trainer, a test) the latest
-goal counts. Each observation is answered once; a repeated one (the sim republishes while it
+Once a ``sim/episode`` announcement has been seen (``sim_node`` announces each episode, and
+waits until this node has the announcement, before the episode's first observation; it
+publishes odom, scan and goal stamped t_k for every observation), the goal of the same stamp is
+joined too, so that the answer to the first observation of an episode already knows that
+episode's goal, and its number from the announcement. With ``status_topic`` set, a per-step
+status of the same stamp is joined as well (a sim that has no announcements). Without either
+(a trainer, a test) the latest goal counts. Each observation is answered once; a repeated one (the sim republishes while it
 waits) gets the same command again without stepping the policy. The policy is reset (a new
 episode) when the sim's episode number changes, when the stamps go backwards (a replayed or
 restarted stream) or when a goal at a new position arrives.
@@ -49,10 +52,12 @@ Parameters:
   scenario's or 0.5; DWA's dynamic window spans one period).
 - ``vessel_params``, ``formation_params`` (files, default the shipped ``params/vessel.yaml``
   and ``params/formation.yaml``): action limits and steering gains.
-- ``status_topic`` (string, ``sim/status``; empty: none): where the sim's status comes from.
+- ``episode_topic`` (string, ``sim/episode``; empty: none): the sim's episode announcements.
+- ``status_topic`` (string, ``''``: none): a per-step JSON status (``stamp_ns``, ``episode``) to
+  join by stamp, e.g. ``sim/status``.
 
 QoS: observations and commands are reliable, volatile, keep-last 10 (lockstep must not
-lose a command); goal and status subscriptions are reliable and transient-local (keep-last
+lose a command); goal, episode and status subscriptions are reliable and transient-local (keep-last
 10), matching the sim's latched publishers, so that a goal published once before this node
 started still arrives.
 
@@ -78,8 +83,9 @@ from ..core.params import ParameterError
 from ..core.senses import LeaderSenses
 from ..policies import LEADER_POLICIES, LeaderContext, LeaderPolicy
 from . import convert
-from .node_common import (CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeTracker, ObservationMatcher, declare, join_sensed,
-                          load_common_params, load_scenario_param, make_policy, parse_status, run_node, stamp_key)
+from .node_common import (CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeAnnouncements, EpisodeTracker, ObservationMatcher,
+                          declare, join_sensed, load_common_params, load_scenario_param, make_policy, parse_status,
+                          run_node, stamp_key)
 from .senses import leader_senses_from_msgs
 
 __all__ = ["LeaderNode", "make_leader_policy", "main"]
@@ -119,12 +125,15 @@ class LeaderNode(Node):
                                          goal_radius=goal_radius, acceptance_radius=acceptance,
                                          slow_down_distance=slow)
         self.policy_name = policy_name
-        status_topic = declare(self, "status_topic", "sim/status", str,
-                               "the sim's JSON status (episode number, stamp); empty: not used")
+        episode_topic = declare(self, "episode_topic", "sim/episode", str,
+                                "the sim's episode announcements (JSON: episode, stamp_ns); empty: not used")
+        status_topic = declare(self, "status_topic", "", str,
+                               "a per-step JSON status (episode number, stamp_ns) to join by stamp; empty: not used")
         self.goal: np.ndarray | None = np.asarray(sc.leader_goal, dtype=float).copy() if sc and sc.random is None else None
         self.latest_goal: np.ndarray | None = None
         self.matcher = ObservationMatcher(["odom", "scan"] + (["joint_states"] if self.policy.needs_rudder else []))
         self.episodes = EpisodeTracker()
+        self.announced = EpisodeAnnouncements()
         self._received: dict[str, int] = {}  # messages per source
         self.last_answer: tuple[int, float, float] | None = None
         self.last_senses: LeaderSenses | None = None
@@ -133,6 +142,8 @@ class LeaderNode(Node):
         self._waiting: tuple[int, dict] | None = None  # a complete observation waiting for a goal
 
         self.cmd_pub = self.create_publisher(JointState, "leader/cmd", CMD_QOS)
+        if episode_topic:  # first: a SingleThreadedExecutor serves subscriptions in creation order
+            self.create_subscription(String, episode_topic, self._on_episode, LATCHED_QOS)
         self.create_subscription(PoseStamped, "leader/goal", self._on_goal, LATCHED_QOS)
         if status_topic:
             self.create_subscription(String, status_topic, self._on_status, LATCHED_QOS)
@@ -167,6 +178,11 @@ class LeaderNode(Node):
             self._waiting = None
             self._answer(key, obs)
 
+    def _on_episode(self, msg) -> None:
+        if self.announced.add(msg) is not None:
+            # this sim publishes, per observation, odom, scan and goal with one stamp: join the goal
+            self.matcher.require("goal")
+
     def _on_status(self, msg) -> None:
         parsed = parse_status(msg)
         if parsed is None:
@@ -196,7 +212,7 @@ class LeaderNode(Node):
                                       throttle_duration_sec=5.0)
             return
         t = convert.seconds_from_stamp(odom.header.stamp)
-        why = self.episodes.update(t, msgs.get("status"))
+        why = self.episodes.update(t, self.announced.at(key) if self.announced else msgs.get("status"))
         if goal is not None:
             if self.goal is not None and not np.allclose(self.goal, goal, atol=1e-6) and why is None:
                 why = f"new goal {np.round(goal, 3).tolist()}"

@@ -140,6 +140,37 @@ def join_sensed(node, source: str, msg, vessel: str):
     return node.matcher.add(source, stamp_key(msg.header.stamp), msg)
 
 
+class EpisodeAnnouncements:
+    """The sim's ``sim/episode`` announcements (JSON with ``episode`` and ``stamp_ns``, the stamp of
+    the episode's first observation), kept by stamp: :meth:`at` gives the episode that an
+    observation of a given stamp belongs to. ``sim_node`` announces an episode, and waits until
+    every subscriber has it, before that episode's first observation, so a node that looks the
+    episode up when it answers never needs a per-step status. A stamp older than the newest
+    announcement drops those after it (a rewound stream: a replayed bag, a restarted sim)."""
+
+    def __init__(self, keep: int = 8):
+        self.keep = keep
+        self.starts: list[tuple[int, dict]] = []  # (stamp_ns, info), ascending
+
+    def __bool__(self) -> bool:
+        return bool(self.starts)
+
+    def add(self, msg) -> dict | None:
+        parsed = parse_status(msg)
+        if parsed is None:
+            return None
+        key, info = parsed
+        self.starts = [(k, i) for k, i in self.starts if k < key][-(self.keep - 1):] + [(key, info)]
+        return info
+
+    def at(self, key: int) -> dict | None:
+        """The announcement in force at stamp ``key`` (the newest at or before it), or None."""
+        for k, info in reversed(self.starts):
+            if k <= key:
+                return info
+        return None
+
+
 class EpisodeTracker:
     """Tells when a new episode starts: the sim's episode number changes (``sim/status``), or the
     observation time goes backwards (a rewound stream: a replayed bag, a restarted trainer)."""

@@ -5,7 +5,10 @@ A thin adapter over :class:`usv_formation.ros.sim_session.SimSession` (the world
 misses, dead agents and fallbacks; outcomes, episodes and the status: its docstring). It
 publishes each vessel's odometry, lidar and actual rudder angle (``<vessel>/joint_states``: the
 servo's lagged, rate-limited angle that the learned policies observe, not the commanded one),
-the goal, the expected formation, markers, ``/clock`` and a JSON ``sim/status``, takes
+the goal, the expected formation, markers, ``/clock`` and a JSON ``sim/status`` every step,
+announces each episode once on ``sim/episode`` (JSON, latched; every subscriber has
+acknowledged it before the episode's first observation goes out, so a policy node knows the
+episode before it sees that observation, without reading the per-step status), takes
 ``sensor_msgs/JointState`` commands on ``<vessel>/cmd`` and offers the ``reset`` service. Topic
 contract, QoS and the lockstep protocol: ``msg_docs/topics.md``.
 
@@ -59,6 +62,7 @@ QOS_DATA = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=Rel
                       durability=DurabilityPolicy.VOLATILE)
 QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ANNOUNCE_WAIT_S = 0.5  # s, longest wait for every subscriber to acknowledge an episode announcement
 _TYPES = {str: ParameterType.PARAMETER_STRING, bool: ParameterType.PARAMETER_BOOL,
           int: ParameterType.PARAMETER_INTEGER, float: ParameterType.PARAMETER_DOUBLE}
 
@@ -102,6 +106,8 @@ class SimNode(Node):
         self.pub_markers = pub(MarkerArray, "world/markers", QOS_LATCHED)
         self.pub_clock = pub(ClockMsg, "/clock", QOS_DATA)
         self.pub_status = pub(String, "sim/status", QOS_LATCHED)
+        self.pub_episode = pub(String, "sim/episode", QOS_LATCHED)
+        self.m_episode = String()
         self.subs = [self.create_subscription(JointState, f"{v}/cmd", lambda m, i=i: self._on_cmd(i, m), QOS_DATA)
                      for i, v in enumerate(self.vessels)]
         self.srv_reset = self.create_service(Trigger, "reset", self._on_reset)
@@ -114,6 +120,12 @@ class SimNode(Node):
         self.t_goal, self.t_expected = self.pub_goal.topic_name, self.pub_expected.topic_name
         self.t_markers, self.t_clock, self.t_status = (self.pub_markers.topic_name, self.pub_clock.topic_name,
                                                        self.pub_status.topic_name)
+        self.t_episode = self.pub_episode.topic_name
+        # how long an episode announcement may wait for its acknowledgements: a vanished subscriber
+        # (a killed agent not yet unmatched) must not hold the world up for longer than a lockstep
+        # timeout, and in realtime not for more than half a tick
+        self.announce_wait_s = (min(ANNOUNCE_WAIT_S, cfg["lockstep_timeout_s"]) if cfg["mode"] == "lockstep"
+                                else min(ANNOUNCE_WAIT_S, 0.5 / cfg["rate_hz"]))
         if cfg["record"]:
             self.recorder = self._open_recorder(cfg["record"])
 
@@ -155,9 +167,10 @@ class SimNode(Node):
             topics.update({self.t_odom[i]: Odometry, self.t_scan[i]: LaserScan, self.t_joint[i]: JointState,
                            self.t_cmd[i]: JointState})
         topics.update({self.t_goal: PoseStamped, self.t_expected: PoseArray, self.t_markers: MarkerArray,
-                       self.t_clock: ClockMsg, self.t_status: String})
+                       self.t_clock: ClockMsg, self.t_status: String, self.t_episode: String})
         try:
-            return BagRecorder(Path(path).expanduser(), topics, latched=[self.t_goal, self.t_markers, self.t_status])
+            return BagRecorder(Path(path).expanduser(), topics,
+                               latched=[self.t_goal, self.t_markers, self.t_status, self.t_episode])
         except Exception as exc:
             raise SimConfigError(f"parameter 'record' = {path!r}: {exc}") from None
 
@@ -199,6 +212,25 @@ class SimNode(Node):
     def publish_markers(self) -> None:
         self.m_markers = cv.markers_msg(cv.stamp_from_ns(self.sim.now_ns), self.sim.world)
         self._send(self.pub_markers, self.m_markers, self.t_markers)
+
+    def announce_episode(self, info: dict) -> None:
+        """``sim/episode`` before the episode's first observation; wait (at most ``announce_wait_s``)
+        until every subscriber has it. Acknowledged means its reader holds the sample, queued for
+        its executor ahead of anything that arrives later (the observation), so no policy node
+        answers an episode's first observation with the previous episode's memory."""
+        self.m_episode.data = json.dumps(info, separators=(",", ":"))
+        self._send(self.pub_episode, self.m_episode, self.t_episode)
+        if self.pub_episode.get_subscription_count() == 0:
+            return
+        try:
+            acked = self.pub_episode.wait_for_all_acked(Duration(nanoseconds=int(self.announce_wait_s * 1e9)))
+        except Exception:  # pragma: no cover - best effort; the observation goes out regardless
+            acked = False
+        if not acked:
+            self.get_logger().warning(
+                f"sim/episode {info['episode']} not acknowledged by every subscriber within "
+                f"{self.announce_wait_s:g} s (an agent slow or gone): it may answer the episode's first "
+                "observation before it knows of the new episode", throttle_duration_sec=10.0)
 
     def rearm_timer(self) -> None:
         self.timer.reset()

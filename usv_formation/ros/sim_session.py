@@ -3,7 +3,8 @@
 :class:`SimSession` holds the :class:`usv_formation.core.world.World` (``n_envs = 1``), the
 parameter table and its checks, the lockstep / realtime bookkeeping of answers, misses, dead
 agents and fallback commands, the outcome check, the sequence of episodes and the
-``sim/status`` dict. :mod:`usv_formation.ros.sim_node` declares the parameters, owns the
+``sim/status`` dict and the ``sim/episode`` announcement. :mod:`usv_formation.ros.sim_node`
+declares the parameters, owns the
 publishers, subscriptions, timers and the ``reset`` service, builds the messages
 (:mod:`usv_formation.ros.convert`) and records; it hands each command to :meth:`SimSession.command`
 and each timer event to :meth:`~SimSession.timeout`, :meth:`~SimSession.poll` or
@@ -43,6 +44,12 @@ command.
 
 Time and episodes
 -----------------
+Each episode is announced once, before its first observation goes out:
+:meth:`SimSession.episode_info` (episode number, seed, scenario, the stamp of its first
+observation) is handed to ``io.announce_episode``, which ``sim_node`` publishes latched on
+``sim/episode`` and lets every subscriber acknowledge before the observation follows; the
+policy nodes learn episode boundaries from it instead of reading the per-step status.
+
 Sim time is continuous over episodes: ``/clock`` and the stamps keep increasing after a
 reset (the new episode starts one control period after the last observation), while the
 status also reports the episode time ``t``. Episodes end like those of
@@ -159,6 +166,7 @@ class SimIO(Protocol):
 
     def publish_observation(self, record: bool) -> None: ...  # every topic of the current step, status included
     def publish_markers(self) -> None: ...  # a new episode's world/markers (a new world)
+    def announce_episode(self, info: dict) -> None: ...  # sim/episode, before the episode's first observation
     def rearm_timer(self) -> None: ...  # lockstep: restart the timeout timer
     def stop_timers(self) -> None: ...
     def log(self, level: str, text: str) -> None: ...  # "info" or "warning"
@@ -238,6 +246,12 @@ class SimSession:
             "collided": [v for v, c in zip(self.vessels, self.world.obs["collided"][0]) if c],
         }
 
+    def episode_info(self) -> dict:
+        """The announcement of the current episode: its number, seed, scenario and the stamp of
+        its first observation (``stamp_ns``), from which on it counts."""
+        return {"episode": self.episode, "seed": self.seed, "scenario": self.scenario.name,
+                "stamp_ns": self.origin_ns, "mode": self.mode}
+
     # ------------------------------------------------------------------ episodes
     def _publish(self, record: bool = True) -> None:
         self._last_pub = time.monotonic()
@@ -254,6 +268,7 @@ class SimSession:
         self.leader_reached = bool(self.world.obs["leader_goal_distance"][0] < self.scenario.goal_radius)
         self._set_clock()
         self.io.publish_markers()
+        self.io.announce_episode(self.episode_info())
         self._publish()
         self._arm()
 
