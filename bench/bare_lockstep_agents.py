@@ -120,6 +120,7 @@ class BareSim(Node):
         now = time.perf_counter()
         if k == self.warmup:
             self.t_start = now
+            print("TIMED", flush=True)  # bench/ros_lockstep.py takes its CPU baseline here
         elif k > self.warmup:
             self.round_s.append(now - self.t_round)
         self.t_round = now

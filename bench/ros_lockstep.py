@@ -1,7 +1,8 @@
 """Lockstep throughput over ROS 2: our ``sim_node`` + agents against a bare rclpy lockstep.
 
     .venv/bin/python bench/ros_lockstep.py [--repeats 3] [--rounds 2000] [--steps 1500]
-        [--executors single events] [--layouts procs one] [--no-ours] [--json out/ros_lockstep.json]
+        [--executors single events] [--layouts procs one] [--ours-executor events|single]
+        [--no-ours] [--json out/ros_lockstep.json]
 
 *Bare* (``bench/bare_lockstep_agents.py``): a sim process publishes, per round and per vessel,
 a 24-range ``LaserScan`` and an ``Odometry`` stamped with the round's time and waits until all
@@ -14,15 +15,19 @@ Nothing but transport and executor: the floor under any lockstep sim in rclpy.
 ships), ``leader_node`` (LOS) and 6 ``follower_node`` (F-ORCA) processes, as a user would
 start them; steps/s from the sim's ``sim/status`` (JSON ``total_steps``), received by an
 observer node in this process, between the ``--warmup``-th status and the last one. Our
-nodes use the SingleThreadedExecutor, so the ratio is taken against bare ``procs``/``single``
-of the same repeat. Episodes that end (collision, success, the scenario's 150 s) restart
-inside the sim (a new World, which the rate includes); ``max_steps`` ends the run.
+nodes run on the EventsExecutor (``usv_formation.ros.node_common.make_executor``);
+``--ours-executor single`` starts them with ``USV_ROS_EXECUTOR=single`` (rclpy's
+SingleThreadedExecutor) instead. The ratio is taken against bare ``procs`` with the same
+executor, in the same repeat. Episodes that end (collision, success, the scenario's 150 s)
+restart inside the sim (a new World, which the rate includes); ``max_steps`` ends the run.
+
+CPU: user + system seconds of every process from ``/proc`` (all its threads, DDS's included),
+between the warm-up and the end of the timed part, divided by the steps (rounds) in between:
+``cpu_ms_per_step`` per process for ours, ``cpu_ms_per_round`` per process for bare (the bare
+sim prints ``TIMED`` when its timed rounds begin).
 
 Repeats alternate between the configurations (bare per executor and layout, then ours) so
 that load from other processes on the machine spreads over all of them; medians are reported.
-``--ours-executor events`` runs the same nodes through ``bench/events_shim.py`` with the
-EventsExecutor patched in (a what-if: how much of the gap is the executor); the ratio is then
-taken against bare ``procs``/``events``.
 
 Every process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and ``ROS_DOMAIN_ID``
 ``--domain`` (default 91), in its own process group, ended in a ``finally`` block.
@@ -32,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -67,21 +73,27 @@ def run_bare(env, log_dir: Path, executor: str, layout: str, rounds: int, warmup
         sim = pg.start_py(f"{tag}_sim", str(agents), "sim", "--vessels", str(N_VESSELS), "--rounds", str(rounds),
                           "--warmup", str(warmup), "--executor", executor)
         deadline = time.monotonic() + rounds / 20 + 120
+        cpu_at_timed = None
         while sim.poll() is None:
-            pg.cpu_snapshot()
+            cpu = dict(pg.cpu_snapshot())
+            if cpu_at_timed is None and "TIMED" in pg.log(f"{tag}_sim"):
+                cpu_at_timed = cpu
             if time.monotonic() > deadline:
                 return {"error": "bare sim did not finish", "log": pg.log(f"{tag}_sim")[-2000:]}
-            time.sleep(0.25)
+            time.sleep(0.1)
         out = pg.log(f"{tag}_sim")
         cpu = dict(pg.cpu)
     for line in out.splitlines():
         if line.startswith("RESULT "):
             res = json.loads(line[7:])
-            # whole-process CPU (start-up and warm-up included) per timed round: an upper bound
             n = max(1, res.get("rounds", 1))
-            agents = sum(c for k, c in cpu.items() if "_agent" in k)
-            res["cpu_ms_per_round"] = {"sim": round(cpu.get(f"{tag}_sim", 0.0) * 1e3 / n, 3),
-                                       "agents_total": round(agents * 1e3 / n, 3)}
+            # CPU per timed round and process (from the TIMED line on; sampled every 0.1 s, so a
+            # few ms of the warm-up or the end may be in it)
+            base = cpu_at_timed or {}
+            per = {name.split("_", 4)[-1]: round((c - base.get(name, 0.0)) * 1e3 / n, 3) for name, c in cpu.items()}
+            res["cpu_ms_per_round"] = per
+            res["cpu_ms_per_round_total"] = round(sum(per.values()), 3)
+            res["cpu_from_start"] = cpu_at_timed is None
             return res
     return {"error": f"no RESULT from the bare sim (rc {sim.returncode})", "log": out[-2000:]}
 
@@ -127,18 +139,18 @@ class StatusObserver:
 
 
 def run_ours(env, log_dir: Path, steps: int, warmup: int, scenario: str, tag: str, ns: str,
-             observer: StatusObserver, profile_dir: Path | None = None, executor: str = "single",
+             observer: StatusObserver, profile_dir: Path | None = None, executor: str = "events",
              py_spy: str | None = None) -> dict:
     observer.samples.clear()
     observer.last = None
     ns_args = ["-r", f"__ns:={ns}"]
+    env = dict(env, USV_ROS_EXECUTOR=executor)  # the nodes' own executor choice (node_common.make_executor)
 
     def mod(name: str) -> list[str]:
-        # "events": the same nodes, run through bench/events_shim.py (EventsExecutor patched in)
-        return ["-m", name] if executor == "single" else [str(BENCH / "events_shim.py"), name]
+        return ["-m", name]
     sim_cmd = [*mod("usv_formation.ros.sim_node"), "--ros-args", *ns_args, "-p", f"scenario:={scenario}",
                "-p", "mode:=lockstep", "-p", f"max_steps:={steps}"]
-    if profile_dir is not None and executor == "single":
+    if profile_dir is not None:
         sim_cmd = ["-m", "cProfile", "-o", str(profile_dir / f"{tag}_sim.prof"), *sim_cmd]
     with ProcessGroup(env, log_dir) as pg:
         pg.start_py(f"{tag}_leader", *mod("usv_formation.ros.leader_node"), "--ros-args", *ns_args,
@@ -181,7 +193,8 @@ def run_ours(env, log_dir: Path, steps: int, warmup: int, scenario: str, tag: st
     return {"steps": k1 - k0, "seconds": t1 - t0, "steps_per_s": (k1 - k0) / (t1 - t0), "total_steps": k1,
             "misses": sum(misses.values()) if isinstance(misses, dict) else misses, "misses_by_vessel": misses,
             "stale": last.get("stale"), "rejected": last.get("rejected"), "episode": last.get("episode"),
-            "step_ms_last": last.get("step_ms"), "sim_rc": rc, "cpu_ms_per_step": cpu_ms_per_step,
+            "step_ms_last": last.get("step_ms"), "sim_rc": rc, "executor": executor,
+            "cpu_ms_per_step": cpu_ms_per_step, "cpu_ms_per_step_total": round(sum(cpu_ms_per_step.values()), 3),
             "episode_ends": [ln.split("]: ", 1)[-1] for ln in sim_log.splitlines() if "episode" in ln and "ended" in ln]}
 
 
@@ -195,8 +208,8 @@ def main(argv=None) -> int:
     ap.add_argument("--layouts", nargs="+", default=["procs", "one"], choices=["procs", "one"])
     ap.add_argument("--scenario", default="six_dynamic")
     ap.add_argument("--no-ours", action="store_true", help="bare transport only")
-    ap.add_argument("--ours-executor", choices=["single", "events"], default="single",
-                    help="'events': run our nodes through bench/events_shim.py (a what-if; the nodes use 'single')")
+    ap.add_argument("--ours-executor", choices=["single", "events"], default="events",
+                    help="our nodes' executor (USV_ROS_EXECUTOR): 'events' (theirs by default) or 'single'")
     ap.add_argument("--no-bare", action="store_true", help="ours only")
     ap.add_argument("--profile", action="store_true", help="run our sim under cProfile (prof files in the log dir)")
     ap.add_argument("--py-spy", action="store_true",
@@ -225,7 +238,8 @@ def main(argv=None) -> int:
                 results["bare"][f"{e}/{lay}"].append(res)
                 print(f"[repeat {r + 1}] bare {e:6s} {lay:5s}: "
                       + (f"{res['rounds_per_s']:7.1f} rounds/s  (round p50 {res['round_ms_p50']:.2f} ms, "
-                         f"p99 {res['round_ms_p99']:.2f} ms, misses {res['misses']})" if "error" not in res
+                         f"p99 {res['round_ms_p99']:.2f} ms, misses {res['misses']}); CPU ms/round "
+                         f"{_cpu_line(res['cpu_ms_per_round'])}" if "error" not in res
                          else f"ERROR {res['error']}"), flush=True)
             if observer is not None:
                 prof = log_dir if (args.profile and r == 0) else None
@@ -241,10 +255,10 @@ def main(argv=None) -> int:
                     b = bare[-1].get("rounds_per_s") if bare else None
                     ratio = res["steps_per_s"] / b if b else None
                     results["ratio"].append(ratio)
-                    print(f"[repeat {r + 1}] ours (sim_node + leader_node + 6 follower_node): "
+                    print(f"[repeat {r + 1}] ours (sim_node + leader_node + 6 follower_node, {args.ours_executor}): "
                           f"{res['steps_per_s']:7.1f} steps/s over {res['steps']} steps, misses {res['misses']}, "
-                          f"stale {res['stale']}" + (f"; ratio to bare {ref} {ratio:.2f}" if ratio else ""),
-                          flush=True)
+                          f"stale {res['stale']}" + (f"; ratio to bare {ref} {ratio:.2f}" if ratio else "")
+                          + f"; CPU ms/step {_cpu_line(res['cpu_ms_per_step'])}", flush=True)
             save(results, args.json)  # partial results survive an interrupted run
     finally:
         if observer is not None:
@@ -255,21 +269,42 @@ def main(argv=None) -> int:
     for key, runs in results["bare"].items():
         xs = [x.get("rounds_per_s") for x in runs]
         summary[f"bare {key}"] = median(xs)
-        print(f"  bare {key:14s} {median(xs) or float('nan'):7.1f} rounds/s  ({spread(xs)})")
+        summary[f"cpu_ms_per_round bare {key}"] = cpu = _median_cpu([x.get("cpu_ms_per_round") for x in runs])
+        print(f"  bare {key:14s} {median(xs) or float('nan'):7.1f} rounds/s  ({spread(xs)}); CPU ms/round "
+              f"{_cpu_line(cpu)}")
     if results["ours"]:
         xs = [x.get("steps_per_s") for x in results["ours"]]
         summary["ours"] = median(xs)
-        print(f"  ours ({args.ours_executor}){median(xs) or float('nan'):13.1f} steps/s   ({spread(xs)})")
+        summary["cpu_ms_per_step ours"] = cpu = _median_cpu([x.get("cpu_ms_per_step") for x in results["ours"]])
+        print(f"  ours ({args.ours_executor}){median(xs) or float('nan'):13.1f} steps/s   ({spread(xs)}); CPU ms/step "
+              f"{_cpu_line(cpu)}")
         rs = [x for x in results["ratio"] if x is not None]
         if rs:
             summary[f"ratio_ours_to_bare_{args.ours_executor}_procs"] = median(rs)
             print(f"  ratio ours / bare {args.ours_executor}/procs (per repeat, median): {median(rs):.2f} "
                   f"({min(rs):.2f}..{max(rs):.2f})")
     results["summary"] = summary
+    results["machine"]["loadavg_at_end"] = os.getloadavg()
     save(results, args.json)
     if args.json:
         print("wrote", args.json)
     return 0
+
+
+def _median_cpu(runs: list) -> dict:
+    """Per process, the median over the repeats of its CPU ms per step (round), and their total."""
+    runs = [r for r in runs if r]
+    out = {name: median([r.get(name) for r in runs]) for name in (runs[0] if runs else {})}
+    if out:
+        out["total"] = round(sum(v for v in out.values() if v is not None), 3)
+    return out
+
+
+def _cpu_line(cpu: dict) -> str:
+    if not cpu:
+        return "-"
+    return ", ".join(f"{k} {v:.2f}" for k, v in cpu.items() if v is not None) + (
+        "" if "total" in cpu else f"; total {sum(v for v in cpu.values() if v is not None):.2f}")
 
 
 def save(results: dict, path: str | None) -> None:

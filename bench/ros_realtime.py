@@ -1,7 +1,7 @@
 """Real-time mode over ROS 2: missed steps and step-period jitter of ``sim_node`` at 10 Hz.
 
     .venv/bin/python bench/ros_realtime.py [--minutes 10] [--rate-hz 10] [--control-period 0.1]
-        [--json out/ros_realtime.json]
+        [--cpu-hogs 1] [--json out/ros_realtime.json]
 
 Starts ``leader_node``, 6 ``follower_node`` processes and ``sim_node`` (``mode:=realtime``,
 ``rate_hz``) on a scenario written to a temp dir: ``params/scenarios/six_dynamic.yaml``
@@ -23,6 +23,11 @@ time x rate (a timer that fell behind more than a period skips ticks), the sim's
 compute time (``step_ms``), and the sim's ``misses`` (vessel-ticks with no fresh command since
 the previous tick), counted after a ``--warmup-s`` start (discovery) and in total. Runs the
 whole ``--minutes``; intermediate progress is printed every ``--progress-s``.
+
+``--cpu-hogs N`` starts N CPU-bound processes (``python -c "while True: pass"``) beside the
+nodes before they start, and ends them (by their process groups) with the rest: the
+"under load" case. Every node runs on its default executor (the EventsExecutor;
+``--executor single`` sets ``USV_ROS_EXECUTOR=single`` for all of them).
 
 Every process: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, ``ROS_DOMAIN_ID`` ``--domain``
 (default 85), its own process group, ended by its id in a ``finally`` block.
@@ -112,7 +117,8 @@ def observe(args) -> int:
     def on_status(msg):
         st = json.loads(msg.data)
         status.append((time.monotonic_ns(), st.get("total_steps"), st.get("step_ms"),
-                       sum(st.get("misses", {}).values()), st.get("episode"), st.get("outcome"), st.get("stale")))
+                       sum(st.get("misses", {}).values()), st.get("episode"), st.get("outcome"), st.get("stale"),
+                       len(st.get("misses", {}))))
 
     node.create_subscription(Clock, "/clock", on_clock, qos)
     node.create_subscription(String, "sim/status", on_status, qos)
@@ -170,6 +176,10 @@ def analyse(data: dict, rate_hz: float, warmup_s: float, control_period: float) 
         "clock_gaps_skipped_steps": skipped_clock,
         "step_ms_p50": _q(step_ms, 0.5), "step_ms_p99": _q(step_ms, 0.99), "step_ms_max": max(step_ms) if step_ms else None,
         "sim_misses_total": misses_total, "sim_misses_after_warmup": misses_after,
+        # vessel-ticks without a fresh command, as a share of all vessel-ticks after the warm-up
+        "sim_missed_pct": (100.0 * misses_after / (ticks * st[-1][7])) if (misses_after is not None and ticks
+                                                                           and len(st[-1]) > 7 and st[-1][7]) else None,
+        "late_ticks_pct": 100.0 * sum(1 for d in dts if d > 1.5 * period * 1e3) / len(dts) if dts else None,
         "sim_stale_total": st[-1][6] if st else None,
         "episodes_seen": episodes, "last_outcome": st[-1][5] if st else None,
         "last_total_steps": st[-1][1] if st else None,
@@ -188,7 +198,7 @@ def cpu_seconds(pid: int) -> float | None:
 def run(args) -> int:
     log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix="ros_realtime_"))
     log_dir.mkdir(parents=True, exist_ok=True)
-    env = ros_env(args.domain, log_dir)
+    env = dict(ros_env(args.domain, log_dir), USV_ROS_EXECUTOR=args.executor)
     run_s = args.minutes * 60.0
     sim_speed = args.rate_hz * args.control_period  # sim seconds per wall second
     duration = max(700.0, run_s * sim_speed + 100.0)
@@ -203,6 +213,8 @@ def run(args) -> int:
     cpu: dict[str, float | None] = {}
     pg = ProcessGroup(env, log_dir)
     try:
+        for j in range(args.cpu_hogs):  # CPU-bound neighbours, from before the nodes start to the end
+            pg.start_py(f"cpu_hog{j}", "-c", "while True: pass")
         pg.start_py("leader", "-m", "usv_formation.ros.leader_node", "--ros-args", *ns_args, "-p", f"scenario:={scen}",
                     "-p", "policy:=los")
         for i in range(1, 7):
@@ -244,10 +256,11 @@ def run(args) -> int:
         result.update(analyse(data, args.rate_hz, args.warmup_s, args.control_period))
     else:
         result.setdefault("error", "no observer output")
+    result["loadavg_at_end"] = os.getloadavg()
     keys = ["ticks", "ticks_expected", "ticks_short", "sim_s_per_wall_s", "period_ms_p50", "period_ms_p99",
             "period_ms_p999", "period_ms_max", "abs_dev_ms_p99", "late_ticks_gt_1_5_periods", "clock_gaps_skipped_steps",
             "step_ms_p50", "step_ms_p99", "step_ms_max", "sim_misses_total", "sim_misses_after_warmup",
-            "sim_stale_total", "episodes_seen", "last_outcome"]
+            "sim_missed_pct", "late_ticks_pct", "sim_stale_total", "episodes_seen", "last_outcome"]
     print("\nresults (after a %g s warm-up):" % args.warmup_s)
     for k in keys:
         val = result.get(k)
@@ -277,6 +290,9 @@ def main(argv=None) -> int:
     ap.add_argument("--settle-s", type=float, default=8.0, help="seconds between starting the agents and the sim")
     ap.add_argument("--progress-s", type=float, default=60.0)
     ap.add_argument("--profile", action="store_true", help="run the sim under cProfile (log dir)")
+    ap.add_argument("--cpu-hogs", type=int, default=0, help="CPU-bound processes to run beside the nodes")
+    ap.add_argument("--executor", choices=["events", "single"], default="events",
+                    help="the nodes' executor (USV_ROS_EXECUTOR)")
     ap.add_argument("--ns", default="/bench_rt")
     ap.add_argument("--domain", type=int, default=85)
     ap.add_argument("--log-dir", default=None)
