@@ -11,6 +11,7 @@ from ros_domains import module_domain  # noqa: E402  (test/ is on sys.path)
 import json
 import math
 import os
+import signal
 import time
 from pathlib import Path
 
@@ -401,6 +402,54 @@ def test_nodes_reject_an_unknown_policy(processes, module, allowed):
     log = processes.log("node")
     assert rc != 0, log
     assert "parameter 'policy'" in log and "no_such_policy" in log and allowed in log, log
+
+
+_LEADER = ("usv_formation.ros.leader_node", "/leader/cmd", ["policy:=los"])
+_FOLLOWER = ("usv_formation.ros.follower_node", "/follower_1/cmd",
+             ["policy:=forca", "follower_id:=1", "scenario:=triangle_static"])
+
+
+# each node with each signal and each executor, in four runs
+@pytest.mark.parametrize("module, cmd_topic, params, sig, executor", [
+    (*_LEADER, signal.SIGINT, "events"), (*_LEADER, signal.SIGTERM, "single"),
+    (*_FOLLOWER, signal.SIGTERM, "events"), (*_FOLLOWER, signal.SIGINT, "single"),
+], ids=["leader-SIGINT-events", "leader-SIGTERM-single", "follower-SIGTERM-events", "follower-SIGINT-single"])
+def test_policy_nodes_answer_and_end_cleanly_on_signals(processes, probe, module, cmd_topic, params, sig, executor):
+    """On either executor (USV_ROS_EXECUTOR) a policy node answers an observation, and SIGINT or
+    SIGTERM ends it with exit status 0 and no traceback (rclpy's own signal handling shuts the
+    context down, which ends the spin_once loop)."""
+    vessel = cmd_topic.split("/")[1]
+    args = ["--ros-args"] + [x for p in params for x in ("-p", p)]
+    proc = processes.start("node", module, *args, env_extra={"USV_ROS_EXECUTOR": executor})
+    pubs = [probe.create_publisher(Odometry, f"{vessel}/odom", OBS_QOS),
+            probe.create_publisher(LaserScan, f"{vessel}/scan", OBS_QOS)]
+    if vessel == "leader":
+        pubs.append(probe.create_publisher(PoseStamped, "leader/goal", LATCHED_QOS))
+    else:
+        pubs.append(probe.create_publisher(Odometry, "leader/odom", OBS_QOS))
+    box = _inbox(probe, JointState, cmd_topic.lstrip("/"))
+    _wait_matched(probe, pubs, cmd_topic, proc, processes, "node")
+    if vessel == "leader":
+        pubs[2].publish(convert.goal_msg(convert.stamp_from_seconds(0.5), [100.0, 0.0]))
+    else:
+        pubs[2].publish(_odom(0.5, "leader", [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+    pubs[0].publish(_odom(0.5, vessel, [-10.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+    pubs[1].publish(_scan(0.5, vessel))
+    wait_for(lambda: _cmd_for(box, 0.5), 20.0, what=f"{cmd_topic} stamped 0.5 s")
+    os.killpg(proc.pid, sig)
+    rc = proc.wait(timeout=10)
+    log = processes.log("node")
+    assert rc == 0, log
+    assert "Traceback" not in log, log
+
+
+def test_a_bad_executor_choice_is_refused(processes):
+    proc = processes.start("node", "usv_formation.ros.leader_node", "--ros-args", "-p", "policy:=los",
+                           env_extra={"USV_ROS_EXECUTOR": "multi"})
+    rc = proc.wait(timeout=60)
+    log = processes.log("node")
+    assert rc == 2, log
+    assert "USV_ROS_EXECUTOR" in log and "'multi'" in log and "'events'" in log and "'single'" in log, log
 
 
 # ----------------------------------------------------------------------- bags

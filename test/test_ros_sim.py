@@ -204,7 +204,8 @@ def test_lockstep_waits_for_all_and_matches_engine(processes, ns, make_agent):
     n = st["total_steps"]
     agent.spin_until(lambda: all(n * DT_NS in agent.odom[v] for v in VESSELS), 10, f"the odometry of step {n}")
     for v in VESSELS:
-        assert set(range(0, n * DT_NS + 1, DT_NS)) <= set(agent.odom[v]), f"{v}: missing {sorted(set(range(0, n * DT_NS + 1, DT_NS)) - set(agent.odom[v]))}"
+        missing = sorted(set(range(0, n * DT_NS + 1, DT_NS)) - set(agent.odom[v]))
+        assert not missing, f"{v}: no odometry stamped {missing}"
         assert all(ns % DT_NS == 0 for ns in agent.odom[v])
     expected = engine_run(7, n)
     assert_matches_engine(agent.odom, expected, range(n + 1))

@@ -97,6 +97,12 @@ def make_leader_policy(name: str, ctx: LeaderContext | None, node: Node | None =
     return make_policy(LEADER_POLICIES, name, ctx, node, **options)
 
 
+def _same_goal(a, b) -> bool:
+    """``np.allclose(a, b, atol=1e-6)`` on two (x, y) goals with plain floats: numpy's version costs
+    more per step than the LOS policy itself."""
+    return all(abs(float(x) - float(y)) <= 1e-6 + 1e-5 * abs(float(y)) for x, y in zip(a, b))
+
+
 class LeaderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("leader_node", **kwargs)
@@ -214,7 +220,7 @@ class LeaderNode(Node):
         t = convert.seconds_from_stamp(odom.header.stamp)
         why = self.episodes.update(t, self.announced.at(key) if self.announced else msgs.get("status"))
         if goal is not None:
-            if self.goal is not None and not np.allclose(self.goal, goal, atol=1e-6) and why is None:
+            if self.goal is not None and why is None and not _same_goal(self.goal, goal):
                 why = f"new goal {np.round(goal, 3).tolist()}"
             self.goal = np.asarray(goal, dtype=float)
         if why is not None:

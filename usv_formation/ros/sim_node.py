@@ -203,7 +203,11 @@ class SimNode(Node):
         if w.n_followers:
             self._send(self.pub_expected, cv.expected_msg(stamp, o["expected"][0], float(o["chi"][0]),
                                                           out=self.m_expected), self.t_expected, record)
-        if self.has_motion and sim.k > 0:
+        # moving markers every step, but only for a recording or a subscriber: nobody else needs them,
+        # and building + converting the MarkerArray is the costliest message of a step. A viewer that
+        # subscribes later gets the latched sample, then this step's on the next one
+        if self.has_motion and sim.k > 0 and ((record and self.recorder is not None)
+                                               or self.pub_markers.get_subscription_count() > 0):
             cv.update_markers(self.m_markers, stamp, w)
             self._send(self.pub_markers, self.m_markers, self.t_markers, record)
         self.m_status.data = json.dumps(sim.status(), separators=(",", ":"))
