@@ -1,12 +1,21 @@
 """Machinery shared by the policy nodes (and the trainer): QoS, typed parameters, joining one
 step's messages by stamp, the sim's status and episode boundaries, and running a node.
 
+Every node runs on ``rclpy.experimental.EventsExecutor`` (:func:`make_executor`, chosen with
+the environment variable ``USV_ROS_EXECUTOR``: ``events``, the default, or ``single`` for rclpy's
+SingleThreadedExecutor), driven by :func:`spin_until`, a ``spin_once`` loop. Why not
+``executor.spin()``: with rclpy 7.1.x from PyPI the EventsExecutor's ``spin()`` delivered no
+subscription callbacks and ignored SIGINT/SIGTERM, and it refuses guard conditions; its
+``spin_once(timeout)`` works, and a loop of it ends when the context is shut down (rclpy's own
+signal handlers do that for SIGINT and SIGTERM) or when the node's own stop flag is set.
+
 Nothing here knows a policy; node modules import this, never each other.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any, Callable
@@ -131,6 +140,37 @@ def join_sensed(node, source: str, msg, vessel: str):
     return node.matcher.add(source, stamp_key(msg.header.stamp), msg)
 
 
+class EpisodeAnnouncements:
+    """The sim's ``sim/episode`` announcements (JSON with ``episode`` and ``stamp_ns``, the stamp of
+    the episode's first observation), kept by stamp: :meth:`at` gives the episode that an
+    observation of a given stamp belongs to. ``sim_node`` announces an episode, and waits until
+    every subscriber has it, before that episode's first observation, so a node that looks the
+    episode up when it answers never needs a per-step status. A stamp older than the newest
+    announcement drops those after it (a rewound stream: a replayed bag, a restarted sim)."""
+
+    def __init__(self, keep: int = 8):
+        self.keep = keep
+        self.starts: list[tuple[int, dict]] = []  # (stamp_ns, info), ascending
+
+    def __bool__(self) -> bool:
+        return bool(self.starts)
+
+    def add(self, msg) -> dict | None:
+        parsed = parse_status(msg)
+        if parsed is None:
+            return None
+        key, info = parsed
+        self.starts = [(k, i) for k, i in self.starts if k < key][-(self.keep - 1):] + [(key, info)]
+        return info
+
+    def at(self, key: int) -> dict | None:
+        """The announcement in force at stamp ``key`` (the newest at or before it), or None."""
+        for k, info in reversed(self.starts):
+            if k <= key:
+                return info
+        return None
+
+
 class EpisodeTracker:
     """Tells when a new episode starts: the sim's episode number changes (``sim/status``), or the
     observation time goes backwards (a rewound stream: a replayed bag, a restarted trainer)."""
@@ -212,14 +252,71 @@ def make_policy(registry, name: str, ctx, node: Node | None = None, **options):
         raise ParameterError(str(e)) from None
 
 
-def run_node(node_factory: Callable[[], Node], name: str, args=None, run: Callable[[Node], None] = rclpy.spin) -> int:
-    """Init rclpy, build the node, ``run`` it (spin, by default) until it returns or Ctrl-C /
-    shutdown; a :class:`ParameterError` while building it is reported on stderr, naming the
-    parameter, and gives exit status 2."""
+EXECUTOR_ENV = "USV_ROS_EXECUTOR"
+EXECUTORS = ("events", "single")
+#: longest a spin_once waits: bounds how late a stop flag set by a Python signal handler is seen
+#: while no event comes (a Python handler runs only between spin_once calls)
+SPIN_TIMEOUT_S = 0.1
+
+
+def executor_name() -> str:
+    """The executor ``USV_ROS_EXECUTOR`` asks for (default ``events``); anything else is an error
+    naming the variable, its value and the allowed ones."""
+    name = os.environ.get(EXECUTOR_ENV, "").strip().lower() or "events"
+    if name not in EXECUTORS:
+        raise ParameterError(f"environment variable {EXECUTOR_ENV} = {os.environ[EXECUTOR_ENV]!r}: "
+                             f"allowed are {list(EXECUTORS)}")
+    return name
+
+
+def make_executor(context=None):
+    """The node's executor: ``rclpy.experimental.EventsExecutor`` (fewer wake-ups and no wait-set
+    rebuild per callback: the SingleThreadedExecutor walks every publisher's QoS event handlers on
+    each spin) or, with ``USV_ROS_EXECUTOR=single`` or an rclpy without it, the SingleThreadedExecutor."""
+    if executor_name() == "events":
+        try:
+            from rclpy.experimental import EventsExecutor  # noqa: PLC0415
+        except ImportError:  # an rclpy before the experimental executor: the classic one still works
+            pass
+        else:
+            return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+
+    return SingleThreadedExecutor(context=context)
+
+
+def spin_until(executor, done: Callable[[], bool], after_each: Callable[[], None] | None = None,
+               timeout_s: float = SPIN_TIMEOUT_S) -> None:
+    """``spin_once`` until ``done()`` or the context is shut down; ``after_each`` runs after every
+    ``spin_once``. Raises what ``spin_once`` raises (ExternalShutdownException when the context
+    goes down during a wait, KeyboardInterrupt from rclpy's default SIGINT handling)."""
+    ctx = executor.context
+    while not done() and ctx.ok():
+        executor.spin_once(timeout_sec=timeout_s)
+        if after_each is not None:
+            after_each()
+
+
+def spin(node: Node) -> None:
+    """``rclpy.spin`` for one node, on :func:`make_executor`'s executor."""
+    executor = make_executor(node.context)
+    executor.add_node(node)
+    try:
+        spin_until(executor, lambda: False)
+    finally:
+        executor.shutdown()
+
+
+def run_node(node_factory: Callable[[], Node], name: str, args=None, run: Callable[[Node], None] = spin) -> int:
+    """Init rclpy, build the node, ``run`` it (:func:`spin`, by default) until it returns or Ctrl-C /
+    SIGTERM / shutdown (rclpy's own signal handlers: SIGTERM shuts the context down, SIGINT too and
+    raises KeyboardInterrupt; both end the node with exit status 0); a :class:`ParameterError`
+    while building it is reported on stderr, naming the parameter, and gives exit status 2."""
     rclpy.init(args=args)
     node = None
     try:
         try:
+            executor_name()  # a bad USV_ROS_EXECUTOR is refused before anything is built
             node = node_factory()
         except ParameterError as e:
             print(f"{name}: {e}", file=sys.stderr, flush=True)
