@@ -16,7 +16,7 @@ from usv_formation.ros.bag_reader import open_bag, read_bag, read_bag_mcap
 
 DOMAIN = module_domain(47)  # this module's own ROS_DOMAIN_ID (conftest's fixtures follow it)
 STEPS = 12
-LATCHED = {"/leader/goal", "/world/markers", "/sim/status"}  # sim_node's transient-local publishers
+LATCHED = {"/leader/goal", "/world/markers", "/sim/status", "/sim/episode"}  # sim_node's transient-local publishers
 INFINITE = {"sec": 9223372036, "nsec": 854775807}  # rmw's RMW_DURATION_INFINITE
 
 

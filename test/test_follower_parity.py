@@ -46,7 +46,7 @@ def _node_msgs(world, i: int):
 
 
 @pytest.mark.parametrize("scenario,overrides,seed", CASES)
-@pytest.mark.parametrize("name", ["forca", "fapf", "mha_mappo", "mappo"])
+@pytest.mark.parametrize("name", ["forca", "fapf", "mha_mappo", "mappo", "mpc"])
 def test_follower_policy_node_path_equals_engine_path(name, scenario, overrides, seed):
     task = FormationTask(scenario, 1, seed=seed, overrides=overrides, auto_reset=False)
     w = task.world

@@ -199,7 +199,7 @@ def test_joint_state_message_round_trip():
 def test_policy_registries_list_the_learned_policies():
     # sac, ddpg: test_sb3_leader.py; apf, dwa, fapf (classical baselines): test_ros_baselines.py
     assert LEADER_POLICIES.names() == ["apf", "ddpg", "dwa", "gppo", "los", "sac"]
-    assert FOLLOWER_POLICIES.names() == ["fapf", "forca", "mappo", "mha_mappo"]
+    assert FOLLOWER_POLICIES.names() == ["fapf", "forca", "mappo", "mha_mappo", "mpc"]  # mpc: test_follower_skills.py
 
 
 def test_gppo_node_policy_drives_like_the_in_process_controller():

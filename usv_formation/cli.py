@@ -27,7 +27,7 @@ from .version import code_version
 
 # the nodes' policy values (leader_node / follower_node registries), checked here before any process starts
 ROS_LEADER_POLICIES = ["gppo", "los", "sac", "ddpg", "apf", "dwa"]
-ROS_FOLLOWER_POLICIES = ["mha_mappo", "mappo", "forca", "fapf"]
+ROS_FOLLOWER_POLICIES = ["mha_mappo", "mappo", "forca", "fapf", "mpc"]
 
 
 def _cmd_run(args) -> int:
