@@ -148,8 +148,15 @@ def _summary(run: LaunchRun) -> dict:
     return json.loads((run.out_dir / "summary.json").read_text())
 
 
+# The supervision tests pace the sim in real time (5 steps per wall second: triangle_static's 113
+# steps take 23 s) so that a node killed once the run is under way dies mid-run whatever the
+# machine's speed; in lockstep the EventsExecutor nodes finish the episode in about 1.5 s, before
+# or just after the kill lands.
+PACE = ("--realtime-hz", "5")
+
+
 def test_a_follower_killed_mid_run_gets_one_line_and_the_run_goes_on(launch_run):
-    run = launch_run("--lockstep-timeout", "2.0")
+    run = launch_run(*PACE)
     _wait_under_way(run)
     (victim,) = run.pids("follower_node_2")
     os.kill(victim, signal.SIGKILL)
@@ -181,8 +188,7 @@ def test_a_follower_killed_mid_run_gets_one_line_and_the_run_goes_on(launch_run)
 def test_respawn_brings_a_killed_follower_back(launch_run):
     # the sim keeps stepping every 0.5 s while the follower is away (dead_after_misses high), so the
     # respawned process, whose start takes seconds, finds the run still going
-    run = launch_run("--respawn", "--respawn-delay", "0.5", "--lockstep-timeout", "0.5",
-                     "--dead-after-misses", "100000")
+    run = launch_run("--respawn", "--respawn-delay", "0.5", "--dead-after-misses", "100000", *PACE)
     _wait_under_way(run)
     (victim,) = run.pids("follower_node_2")
     os.kill(victim, signal.SIGKILL)
@@ -208,7 +214,7 @@ def test_respawn_brings_a_killed_follower_back(launch_run):
 
 
 def test_ctrl_c_stops_every_process_keeps_the_bag_and_exits_130(launch_run):
-    run = launch_run()
+    run = launch_run(*PACE)
     _wait_under_way(run)
     os.killpg(run.proc.pid, signal.SIGINT)  # what Ctrl-C in the launcher's terminal does
     assert run.wait(timeout=60) == 130, run.text()
@@ -226,7 +232,7 @@ def test_ctrl_c_stops_every_process_keeps_the_bag_and_exits_130(launch_run):
 
 
 def test_a_dead_sim_ends_the_run_with_one_error_line(launch_run):
-    run = launch_run()
+    run = launch_run(*PACE)
     _wait_under_way(run)
     (sim,) = run.pids("sim_node")
     os.kill(sim, signal.SIGKILL)
@@ -240,7 +246,7 @@ def test_a_dead_sim_ends_the_run_with_one_error_line(launch_run):
 
 
 def test_the_wall_clock_limit_stops_the_run_with_one_error_line(launch_run):
-    run = launch_run("--timeout", "1")  # passes before the episode can end
+    run = launch_run("--timeout", "1", *PACE)  # passes before the episode can end
     assert run.wait(timeout=90) == 1, run.text()
     text = run.text()
     assert "Traceback" not in text, text

@@ -64,7 +64,8 @@ def _cmd_ros_run(args) -> int:
     s = run_ros_scenario(args.scenario, args.out, seed=args.seed, disturbance=args.disturbance or "",
                          timeout_s=args.timeout, leader_policy=args.leader_policy, follower_policy=args.follower_policy,
                          lockstep_timeout_s=args.lockstep_timeout, respawn=args.respawn,
-                         respawn_delay_s=args.respawn_delay, dead_after_misses=args.dead_after_misses)
+                         respawn_delay_s=args.respawn_delay, dead_after_misses=args.dead_after_misses,
+                         realtime_hz=args.realtime_hz)
     _print_summary(s)
     print(f"  bag: {s['bag']} (MCAP, rosbag2 version 9; replay with `replay_node --ros-args -p bag:={s['bag']}`)")
     print(f"  wrote {s['plot']} and {Path(args.out) / 'summary.json'} (wall time {s['wall_time_s']:.1f} s)")
@@ -332,7 +333,8 @@ def _cmd_panama(args) -> int:
                                 timeout_s=args.timeout, leader_policy=args.leader_policy,
                                 follower_policy=args.follower_policy, lockstep_timeout_s=args.lockstep_timeout,
                                 respawn=args.respawn, respawn_delay_s=args.respawn_delay,
-                                dead_after_misses=args.dead_after_misses, tag="[panama]")
+                                dead_after_misses=args.dead_after_misses, tag="[panama]",
+                                realtime_hz=args.realtime_hz)
     except RunInterrupted as exc:  # write what the bag holds, then exit 128 + signal in main()
         try:
             r = report(exc.run, True)
@@ -373,6 +375,9 @@ def _ros_run_arguments(p: argparse.ArgumentParser, *, scenario: str, out: str, t
                    help="sim_node's dead_after_misses: consecutive missed steps after which a node is no longer "
                         "waited for (default: the sim's, 3); a large N keeps the sim stepping at --lockstep-timeout "
                         "while a respawned node starts")
+    p.add_argument("--realtime-hz", type=float, default=None, metavar="HZ",
+                   help="run the sim in real time, HZ steps per second of wall time (sim_node mode:=realtime), "
+                        "instead of lockstep; a node that is late misses the tick")
     p.add_argument("--lockstep-timeout", type=float, default=1.0,
                    help="sim_node's lockstep_timeout_s: seconds it waits for every answer before it counts a miss "
                         "and applies a fallback command (default 1.0; raise it on a loaded machine when the run "
