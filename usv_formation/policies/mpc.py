@@ -18,8 +18,8 @@ Per follower:
    the own pose, body velocity and actual rudder as start, a coarser physics substep).
 4. **Cost**: a penalty growing as a predicted disc comes inside ``safety_m`` and a prohibitive
    one inside the hull radius plus ``hit_margin_m`` (barely discounted over the horizon), the
-   size of the modification, the distance to the place at the horizon's end, and a cost of
-   switching modification (so that it does not dither between passing left and right).
+   size of the modification, and a cost of switching modification (so that it does not
+   dither between passing left and right).
 
 It senses nothing a ``follower_node`` does not: own odometry, rudder and scan, the leader's
 odometry, and its offset from the scenario.
@@ -37,7 +37,7 @@ from ..core.guidance import PlaceKeeping, heading_rudder, place_command
 from ..core.params import ParameterError
 from ..core.scan_orca import place_from_leader
 from ..core.senses import FollowerSenses
-from ..core.vessel import VesselBatch, body_to_world
+from ..core.vessel import VesselBatch
 from .base import FollowerContext, FollowerPolicy
 from .registry import register_follower_policy
 from .scan_tracker import ScanTracker
@@ -131,8 +131,6 @@ class MPCFollowerPolicy(FollowerPolicy):
             b.step(rud[:, None], spd[:, None], self.dt)
             pos[h] = b.eta[:, 0, :2].reshape(N, K, 2)
         t = self.dt * np.arange(1, H + 1)
-        end_place = (place0 + lv * (H * self.dt)).reshape(N, K, 2)
-        end_err = np.hypot(*(pos[-1] - end_place).transpose(2, 0, 1))
         # predicted discs (H, N, C, 2); clearance of every modification (H, N, K)
         q = cen.reshape(N, -1, 2)[None] + cvel.reshape(N, -1, 2)[None] * t[:, None, None, None]
         onf = on.reshape(N, -1)
@@ -146,7 +144,7 @@ class MPCFollowerPolicy(FollowerPolicy):
         size = 4.0 * np.abs(self.mods[:, 0]) / math.pi + 2.0 * np.abs(1.0 - self.mods[:, 1])
         switch = (np.arange(K)[None, :] != self.prev.reshape(N, 1)) * 1.0
         cost = coll + size[None, :] + switch
-        return {"cost": cost, "collision": coll, "end_error": end_err, "min_distance": d.min(axis=0),
+        return {"cost": cost, "collision": coll, "min_distance": d.min(axis=0),
                 "first": first, "positions": pos, "expected": expected, "shape": (E, F)}
 
     def act(self, senses: FollowerSenses) -> np.ndarray:
