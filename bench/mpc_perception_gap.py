@@ -1,11 +1,13 @@
 """How much of the model-predictive follower's shortfall is perception: the same planner on its
-scan tracker (what a vessel senses) and on the true obstacle and fellow-follower states.
+scan tracker (what a vessel senses), on the tracker's discs with the true velocities, and on
+the true obstacle and fellow-follower states.
 
-    python bench/mpc_perception_gap.py --episodes 40 --seed 900000 --obstacles 5 [--json out.json]
+    python bench/mpc_perception_gap.py --episodes 40 --seed 900000 --obstacles 5 [--safety-m 10] [--json out.json]
 
-The second run is a diagnostic, not a policy: it hands the planner the world's circles and the
-other followers' true positions and velocities (no node could), so that the failure table
-separates what the tracker costs from what the planner and the task cost.
+The second and third runs are diagnostics, not policies: they hand the planner what no node
+could have (the true velocity of the nearest true thing to each tracked disc; the world's
+circles and the other followers' true positions and velocities), so that the failure table
+separates what the tracker's positions, its velocities, and the planner and the task cost.
 """
 
 from __future__ import annotations
@@ -58,12 +60,30 @@ class TrueDiscs:
         return cen, rad, vel, on
 
 
+class TrueVelocities(mpc.ScanTracker):
+    """The scan tracker's discs, each given the true velocity of the true thing (circle or other
+    follower) whose surface is nearest its centre."""
+
+    world = None
+
+    def update(self, eta, ranges, range_max):
+        cen, rad, vel, on = super().update(eta, ranges, range_max)
+        TrueDiscs.world = TrueVelocities.world
+        tc, tr, tv, ton = TrueDiscs().update(eta, ranges, range_max)
+        d = np.hypot(cen[:, :, :, None, 0] - tc[:, :, None, :, 0], cen[:, :, :, None, 1] - tc[:, :, None, :, 1]) \
+            - tr[:, :, None, :]
+        j = np.where(ton[:, :, None, :], d, np.inf).argmin(axis=-1)
+        true_v = np.take_along_axis(tv, j[..., None].repeat(2, axis=-1), axis=2)
+        return cen, rad, np.where(on[..., None], true_v, vel), on
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--followers", type=int, default=6)
     ap.add_argument("--obstacles", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--seed", type=int, default=900_000)
+    ap.add_argument("--safety-m", type=float, default=10.0, help="the planner's safety_m in every run")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     out = {}
@@ -71,7 +91,16 @@ def main(argv=None) -> int:
     from usv_formation.learn import mappo
 
     orig = mappo.make_formation_task
-    for label in ("scan tracker", "true states"):
+    for label in ("scan tracker", "tracker discs, true velocities", "true states"):
+        if label == "tracker discs, true velocities":
+            mpc.ScanTracker = TrueVelocities
+
+            def bound(*args, **kwargs):
+                task = orig(*args, **kwargs)
+                TrueVelocities.world = task.world
+                return task
+
+            mappo.make_formation_task = bound
         if label == "true states":
             mpc.ScanTracker = TrueDiscs
 
@@ -83,7 +112,7 @@ def main(argv=None) -> int:
             mappo.make_formation_task = bound
         try:
             res = ev.evaluate_followers("mpc", n_followers=a.followers, obstacles=a.obstacles, episodes=a.episodes,
-                                        seed=a.seed)
+                                        seed=a.seed, policy_options={"safety_m": a.safety_m})
         finally:
             mpc.ScanTracker, mappo.make_formation_task = real_tracker, orig
         rows = table(res)

@@ -5,7 +5,8 @@ moving one, and evade a moving obstacle and re-form. The first two are skills of
 place-keeping law (:func:`usv_formation.core.guidance.place_command`, the nominal law of the
 model-predictive follower ``mpc``); the third is the ``mpc`` policy's, on its senses only (the
 obstacle's motion comes from its own scans). The hull turns on a ~20.8 m circle at 20 deg at
-any speed, so a place must be approached along a line, not orbited.
+any speed and cannot go astern, so a fixed place is turned to only where the circle allows,
+and looped to otherwise, not orbited.
 """
 
 from __future__ import annotations
@@ -137,3 +138,39 @@ def test_mpc_evades_a_crossing_obstacle_from_its_scans_and_reforms():
     radius = FormationParams.from_file().vessel_radius
     bad = {v: r for v, r in results.items() if not (r[0] > radius + 1.0 and r[1] < 2.0)}
     assert not bad, bad
+
+
+def _mpc_on_one_follower():
+    from usv_formation.policies import FOLLOWER_POLICIES, FollowerContext
+
+    w = World(load_scenario("random_arena", {"n_dynamic_obstacles": 1}), 1, with_followers=True, seed=3)
+    return FOLLOWER_POLICIES.get("mpc")(FollowerContext.from_world(w), 1)
+
+
+def test_mpc_modifications_move_a_hull_the_law_holds_still():
+    """A parked hull (the law: speed 0) has no rudder authority; every modification but
+    'stop' moves it at evade_speed times its speed factor, the nominal law keeps it still."""
+    pol = _mpc_on_one_follower()
+    eta = np.zeros((pol.mods.shape[0], 3))
+    nu = np.zeros_like(eta)
+    place = np.zeros((len(eta), 2))  # on its place: the law stops it
+    rudder, speed = pol._command(eta, nu, place, np.zeros(len(eta)), np.zeros((len(eta), 2)), pol.mods)
+    expect = np.where(np.arange(len(eta)) == pol.nominal, 0.0, pol.evade_speed * pol.mods[:, 1])
+    np.testing.assert_allclose(speed, expect, atol=1e-12)
+
+
+def test_mpc_going_back_to_the_nominal_law_costs_no_switching():
+    """With nothing in sight every modification costs only its size, and a follower that had
+    taken one goes back to the nominal law at once (a switching cost at least a modification's
+    own would hold it for good)."""
+    pol = _mpc_on_one_follower()
+    F = pol.ctx.n_followers
+    pol.prev[:] = int(np.flatnonzero((pol.mods[:, 0] > 0.5) & (pol.mods[:, 1] == 1.0))[0])  # 40 deg to port
+    w = World(load_scenario("random_arena", {"n_dynamic_obstacles": 1}), 1, with_followers=True, seed=3)
+    s = follower_senses(w)
+    s = replace(s, ranges=np.full_like(s.ranges, s.range_max))  # no return at all: no obstacle, no fellow
+    plan = pol.plan(s)
+    assert np.all(plan["collision"] == 0.0)
+    assert np.all(plan["cost"].argmin(axis=-1) == pol.nominal)
+    assert np.all(plan["cost"][:, pol.nominal] == 0.0)
+    assert F == s.shape[1]

@@ -230,7 +230,18 @@ def test_trained_leader_drives_the_formation_task_and_holds_at_its_goal():
     assert np.all(cmds[..., 1] <= task.world.scenario.cruise_speed + 1e-9)  # 4 m/s, not the 5 m/s top speed
     assert cmds[..., 1].max() > 3.5  # and it does use it
     assert arrived[-1].sum() >= 3  # the shipped leader reaches its goal past one obstacle
-    assert np.all(cmds[arrived] == 0.0)  # then holds there
+    # then holds there: rudder amidships, the speed ramped down from its arrival value at
+    # hold_decel (0.15 m/s^2) to a standstill that lasts
+    assert np.all(cmds[arrived][:, 0] == 0.0)
+    dt, decel = task.world.dt, rec.inner.policy.hold_decel
+    for e in range(4):
+        held = cmds[arrived[:, e], e, 1]
+        if len(held) < 2:
+            continue
+        assert held[0] <= 4.0 * 10.0 / 30.0 + 1e-9  # the slow-down's speed at the goal radius, at most
+        steps = np.diff(held)
+        assert np.all((np.abs(steps + decel * dt) < 1e-9) | ((held[1:] == 0.0) & (steps <= 0.0))), held[:12]
+        assert held[-1] == 0.0 and len(held) * dt > held[0] / decel + dt
     speed_after = np.array([task.world.vessels.nu[e, 0, 0] for e in np.flatnonzero(arrived[-1])])
     assert np.all(np.abs(speed_after) < 0.5)
 

@@ -216,16 +216,16 @@ class PlaceKeeping:
     heading_gain: float = 4.0       # rudder per rad of heading error (stiffer than the shared
     yaw_rate_gain: float = 0.3      # law: a place is reached within a metre only on a settled line)
     along_gain: float = 0.4         # 1/s; speed per metre of along-track lag
-    turn_radius_m: float = 20.8     # the hull's turning circle at full rudder (measured, any speed)
-    staging_m: float = 25.0         # m behind a fixed place where a hull that must come round turns in
-    aligned_deg: float = 60.0       # heading within this of the track: follow the track
-    transit_speed: float = 5.0      # m/s on the way back to the staging point
-    turn_speed: float = 4.0         # m/s while turning in (the turning circle is the same at any speed)
-    creep_speed: float = 0.4        # m/s; least speed of the final approach
-    approach_gain: float = 0.15     # 1/s; speed per metre to a fixed place
-    approach_speed: float = 3.0     # m/s; most speed towards a fixed place
-    stop_m: float = 0.3             # m; the place this close ahead along the track: stop
     moving_speed: float = 0.3       # m/s; a leader slower than this is stopped (its place fixed)
+    turn_radius_m: float = 20.8     # the hull's turning circle at full rudder (measured, any speed)
+    approach_speed: float = 4.0     # m/s; most speed towards a fixed place, and while turning to it
+    clear_speed: float = 3.0        # m/s; straight on while the place is inside the turning circle
+    brake_decel: float = 0.6        # m/s^2; the speed profile that stops the hull at the place
+    creep_speed: float = 0.3        # m/s; least speed towards a fixed place not yet reached
+    park_m: float = 0.6             # m; this close to a fixed place: stop
+    overshoot_m: float = 1.0        # m; a fixed place behind and this close: stop (no loop)
+    steady_m: float = 1.5           # m; the last metres to a fixed place: hold the heading (at
+                                    # creeping speed the rudder only swings the bow about)
 
 
 def place_command(eta, nu, place, chi, lead_vel, steering: SteeringParams, pk: PlaceKeeping = PlaceKeeping()):
@@ -236,18 +236,16 @@ def place_command(eta, nu, place, chi, lead_vel, steering: SteeringParams, pk: P
     velocity. The place's *track* is the line through it along ``chi``; ``a`` is the distance
     to the place along it (> 0: the place ahead), ``c`` the own offset to its left.
 
-    A hull turns on a ~20 m circle and cannot crab, so a fixed place is reached along a line,
-    not orbited:
-
-    * **Approach** (the leader under way; or the heading within ``aligned_deg`` of ``chi`` and
-      ``a`` at least twice the cross-track offset, so that line-of-sight closes it before the
-      place; or far behind): line-of-sight onto the track, ``lookahead_m`` ahead; speed the
-      leader's plus ``along_gain`` times ``a``, in [0, max]; for a stopped leader at least
-      ``creep_speed`` until ``a`` is below ``stop_m``, then zero.
-    * **Come round** (a fixed place beside or behind): back along a line parallel to the track,
-      ``2 turning radii`` to the side the hull is on, against ``chi``, at ``transit_speed``,
-      until ``staging_m`` behind the place; there a full-rudder turn towards the track lands
-      the hull on it, heading ``chi``, and the approach takes over.
+    * **Leader under way** (at least ``moving_speed``): line-of-sight onto the track,
+      ``lookahead_m`` ahead; speed the leader's plus ``along_gain`` times ``a``, in [0, max].
+    * **Leader stopped, the place fixed**: a hull turns on a ~20 m circle and cannot crab or go
+      astern, and only the position counts, so the place is approached as a point. If it lies
+      outside the turning circle on its side, the hull turns to it and runs in on a speed
+      profile that stops it there (``sqrt(2 brake_decel d)``, at most ``approach_speed``, at
+      least ``creep_speed``); if inside, the hull holds its heading at ``clear_speed`` until the
+      place is outside, and then turns to it (a loop instead of an orbit). Within ``park_m``,
+      or with the place behind and within ``overshoot_m``, it stops; over the last ``steady_m``
+      it holds its heading.
 
     Returns ``(psi_desired, speed)``.
     """
@@ -258,32 +256,29 @@ def place_command(eta, nu, place, chi, lead_vel, steering: SteeringParams, pk: P
     place = np.asarray(place, dtype=float)
     lead_vel = np.asarray(lead_vel, dtype=float)
     v_lead = np.hypot(lead_vel[..., 0], lead_vel[..., 1])
+    rel = place - pos
+    # leader under way: LOS onto the track
     t = np.stack([np.cos(chi), np.sin(chi)], axis=-1)
     n = np.stack([-t[..., 1], t[..., 0]], axis=-1)
-    rel = place - pos
     a = (rel * t).sum(axis=-1)
     c = -(rel * n).sum(axis=-1)
+    psi_track = chi - np.arctan2(c, pk.lookahead_m)
+    v_track = np.clip(v_lead + pk.along_gain * a, 0.0, steering.max_speed)
+    # the place fixed: a point, reached by turning to it where the turning circle allows
+    d = np.hypot(rel[..., 0], rel[..., 1])
+    cp, sp = np.cos(psi), np.sin(psi)
+    xb = cp * rel[..., 0] + sp * rel[..., 1]
+    yb = -sp * rel[..., 0] + cp * rel[..., 1]
     R = pk.turn_radius_m
-    # approach: LOS onto the track
-    psi_app = chi - np.arctan2(c, pk.lookahead_m)
+    side = np.where(yb >= 0, 1.0, -1.0)
+    # 5 % margin: a point on the circle itself is reached only by an exact full-rudder turn
+    inside = np.hypot(xb, yb - side * R) < 1.05 * R
+    bearing = np.arctan2(yb, xb)
+    stop = (d < pk.park_m) | ((xb < 0) & (d < pk.overshoot_m))
+    psi_fix = np.where(stop | inside | (d < pk.steady_m), psi, psi + bearing)
+    v_fix = np.minimum(np.sqrt(2.0 * pk.brake_decel * np.maximum(d - pk.park_m / 2, 0.0)),
+                       np.where(inside, pk.clear_speed, pk.approach_speed))
+    v_fix = np.where(stop, 0.0, np.maximum(v_fix, pk.creep_speed))
     moving = v_lead >= pk.moving_speed
-    v_app = np.clip(v_lead + pk.along_gain * a, 0.0, steering.max_speed)
-    # a fixed place: slower, so that the line is settled on before the place (LOS on a 20 m
-    # turning circle overshoots the line at speed)
-    v_fix = np.clip(pk.approach_gain * a, pk.creep_speed, pk.approach_speed)
-    v_app = np.where(moving, v_app, np.where(a < pk.stop_m, 0.0, v_fix))
-    aligned = np.cos(wrap_angle(psi - chi)) > math.cos(math.radians(pk.aligned_deg))
-    closes = (a >= 1.5 * np.abs(c) - 0.5) | ((np.abs(c) < 1.0) & (a > -pk.stop_m))
-    far_behind = a >= pk.staging_m + 2.0 * np.abs(c)
-    approach = moving | (aligned & closes) | far_behind
-    # come round: the return line at 2R to the own side, against chi
-    side = np.where(c >= 0, 1.0, -1.0)
-    c_ret = c - side * 2.0 * R  # offset from the return line, left of the track's frame
-    psi_ret = chi + math.pi + np.arctan2(c_ret, pk.lookahead_m)
-    # turning in from the return line sweeps the hull across to the track: keep turning while
-    # between them (the side flips only past the track, where the approach takes over)
-    turn_in = (a >= pk.staging_m) & (side * c <= 2.5 * R)
-    psi_round = np.where(turn_in, psi + side * (math.pi / 2), psi_ret)
-    v_round = np.where(turn_in, pk.turn_speed, pk.transit_speed)
-    return (np.where(approach, psi_app, psi_round),
-            np.clip(np.where(approach, v_app, v_round), 0.0, steering.max_speed))
+    return (np.where(moving, psi_track, psi_fix),
+            np.clip(np.where(moving, v_track, v_fix), 0.0, steering.max_speed))

@@ -127,14 +127,16 @@ def classify_failure(world, e: int, seed: int, step: int, slow_speed: float = 0.
 def evaluate_followers(policy: str, *, model: str | None = None, n_followers: int = 6, obstacles: int = 10,
                        episodes: int = 500, seed: int = 10_000, leader: str = "gppo", leader_model: str | None = None,
                        layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena",
-                       baseline_params=None, slow_speed: float = 0.5, disturbance: str | None = None) -> dict:
+                       baseline_params=None, slow_speed: float = 0.5, disturbance: str | None = None,
+                       policy_options: dict | None = None) -> dict:
     """Run ``episodes`` formation episodes (episode k on seed + k) with the followers driven by
     ``policy`` ('mha_mappo' / 'mappo' with ``model``, or 'forca', 'fapf') behind the ``leader``
     ('gppo': the shipped or given G-PPO model; 'los'). Success: the leader at its goal and every
     follower within d_e^2 of its place, with no collision (docs/environments.md).
 
     ``disturbance``: a set of ``params/disturbance.yaml`` ('calm', 'verification'); default the
-    scenario's (calm). ``failures``: one record per failed episode (:func:`classify_failure`; ``slow_speed`` m/s
+    scenario's (calm). ``policy_options``: the policy's options (its node parameters, e.g.
+    ``{"safety_m": 6.0}`` for 'mpc'). ``failures``: one record per failed episode (:func:`classify_failure`; ``slow_speed`` m/s
     separates a follower hit while nearly stopped from one hit under way)."""
     from types import SimpleNamespace
 
@@ -152,6 +154,7 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     if policy in ("mha_mappo", "mappo") and not model:
         raise ValueError(f"policy {policy!r} needs --model PATH (a .pt with its .json sidecar)")
     options = {"model": model} if model else {}
+    options.update(policy_options or {})
     if policy == "fapf" and baseline_params is not None:  # an FAPFParams (the tuning script's grid points)
         options["params"] = baseline_params
     # the policy the nodes run, on the senses the nodes receive

@@ -112,7 +112,7 @@ class LearnedLeaderPolicy(LeaderPolicy):
     def __init__(self, ctx: LeaderContext, n_envs: int = 1, *, model: str | Path | None = None,
                  speed_limit: float = math.nan, cruise_speed: float = math.nan, goal_radius: float = math.nan,
                  slow_down_distance: float = 30.0, route_lookahead: float = 150.0, hold: bool = True,
-                 route: bool = True, **_ignored):
+                 route: bool = True, hold_decel: float = 0.15, **_ignored):
         from .checkpoints import shipped_model  # noqa: PLC0415 - torch only when used
 
         vp = ctx.vp
@@ -131,6 +131,10 @@ class LearnedLeaderPolicy(LeaderPolicy):
         if not (math.isfinite(self.slow_down_distance) and self.slow_down_distance >= 0):
             raise ParameterError(f"parameter 'slow_down_distance' must be a number >= 0 m, got {slow_down_distance}")
         self.hold = bool(hold)
+        self.hold_decel = float(hold_decel)
+        if not (self.hold_decel > 0):  # inf: stop at once
+            raise ParameterError(f"parameter 'hold_decel' must be a number > 0 m/s^2 (inf: stop at once), got {hold_decel}")
+        self.time_step = float(ctx.time_step)
         self.n = int(n_envs)
         try:
             self.net = self._load_net(path, self.n)
@@ -144,6 +148,7 @@ class LearnedLeaderPolicy(LeaderPolicy):
         path_points = scenario_route(ctx.scenario) if (route and ctx.scenario is not None) else None
         self.route = None if path_points is None else RouteTracker(path_points, self.n, route_lookahead)
         self.arrived = np.zeros(self.n, dtype=bool)
+        self.hold_speed = np.zeros(self.n)  # m/s commanded while the hold ramps down
         self.steps = np.zeros(self.n, dtype=np.int64)  # senses acted on since the last reset, per vessel
         self.last_features: np.ndarray | None = None
         # warm-up: the first real step should not pay for torch's lazy initialisation
@@ -165,6 +170,7 @@ class LearnedLeaderPolicy(LeaderPolicy):
         self.net.reset(env_mask)
         m = _mask(env_mask)
         self.arrived[m] = False
+        self.hold_speed[m] = 0.0
         self.steps[m] = 0
         if self.route is not None:
             self.route.reset(env_mask)
@@ -197,14 +203,21 @@ class LearnedLeaderPolicy(LeaderPolicy):
         x = self.last_features = self.features(senses)
         d = senses.goal - senses.eta[:, :2]
         dist = np.hypot(d[:, 0], d[:, 1])
-        if self.hold:
-            self.arrived |= dist < self.goal_radius
         cmd = unit_to_command(self.net.act_unit(x), self.rudder_limit, self.speed_limit)
         self.steps += 1
         if self.slow_down_distance > 0:
             near = self.speed_limit * np.clip(dist / self.slow_down_distance, 0.0, 1.0)
             cmd[:, 1] = np.minimum(cmd[:, 1], near)
-        cmd[self.arrived] = 0.0  # at the goal: hold
+        if self.hold:
+            new = ~self.arrived & (dist < self.goal_radius)
+            # the hold ramps the speed down from what it is on arrival, rudder amidships: the
+            # places stop as gently, so that followers keeping them do not overshoot
+            self.hold_speed[new] = np.minimum(cmd[new, 1], np.maximum(senses.nu[new, 0], 0.0))
+            held = self.arrived.copy()
+            self.hold_speed[held] = np.maximum(self.hold_speed[held] - self.hold_decel * self.time_step, 0.0)
+            self.arrived |= new
+            cmd[self.arrived, 0] = 0.0
+            cmd[self.arrived, 1] = self.hold_speed[self.arrived]
         if self.speed_limit == 0.0:  # told to keep still
             cmd[:] = 0.0
         return cmd

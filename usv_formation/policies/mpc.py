@@ -18,8 +18,11 @@ Per follower:
    the own pose, body velocity and actual rudder as start, a coarser physics substep).
 4. **Cost**: a penalty growing as a predicted disc comes inside ``safety_m`` and a prohibitive
    one inside the hull radius plus ``hit_margin_m`` (barely discounted over the horizon), the
-   size of the modification, and a cost of switching modification (so that it does not
-   dither between passing left and right).
+   size of the modification, and a cost of switching to another modification (so that it
+   does not dither between passing left and right; going back to the nominal law is free, or
+   a modification would be held for good once taken). A modification moves a hull that the law
+   holds still (parked at its place, or stopped behind it) at ``evade_speed`` at least: at
+   rest it has no rudder authority, and a crossing obstacle would find it where it waits.
 
 It senses nothing a ``follower_node`` does not: own odometry, rudder and scan, the leader's
 odometry, and its offset from the scenario.
@@ -67,7 +70,7 @@ class MPCFollowerPolicy(FollowerPolicy):
 
     def __init__(self, ctx: FollowerContext, n_envs: int = 1, *, horizon_s: float = 10.0, safety_m: float = 10.0,
                  hit_margin_m: float = 0.75, rollout_dt: float = 0.25, near_weight: float = 100.0,
-                 place_keeping: PlaceKeeping | None = None, nominal_only: bool = False, **_ignored):
+                 place_keeping: PlaceKeeping | None = None, nominal_only: bool = False, switch_weight: float = 0.3, evade_speed: float = 2.0, **_ignored):
         self.ctx = ctx
         self.n_envs = int(n_envs)
         self.dt = float(ctx.time_step)
@@ -77,6 +80,8 @@ class MPCFollowerPolicy(FollowerPolicy):
             raise ParameterError(f"parameter 'hit_margin_m' must be >= 0 m, got {hit_margin_m!r}")
         self.r_hit = float(ctx.fp.vessel_radius) + float(hit_margin_m)
         self.w_near = float(near_weight)
+        self.w_switch = float(switch_weight)
+        self.evade_speed = float(evade_speed)
         self.pk = place_keeping or PlaceKeeping()
         self.steering = replace(ctx.steering, heading_gain=self.pk.heading_gain, yaw_rate_gain=self.pk.yaw_rate_gain)
         mods = [(0.0, 1.0)] if nominal_only else list(itertools.product(COURSE_OFFSETS_DEG, SPEED_FACTORS))
@@ -97,6 +102,10 @@ class MPCFollowerPolicy(FollowerPolicy):
     def _command(self, eta, nu, place, chi, lead_v, mods):
         psi_d, v = place_command(eta, nu, place, chi, lead_v, self.steering, self.pk)
         rudder, _ = heading_rudder(eta[..., 2], nu[..., 2], psi_d + mods[..., 0], self.steering)
+        # a modification moves a hull the law holds still (parked, waiting): a hull at rest has
+        # no rudder authority, and a crossing obstacle would find it where it waits
+        nominal = (mods[..., 0] == 0.0) & (mods[..., 1] == 1.0)
+        v = np.where(nominal, v, np.maximum(v, self.evade_speed))
         return rudder, np.clip(v * mods[..., 1], 0.0, self.steering.max_speed)
 
     def plan(self, senses: FollowerSenses) -> dict:
@@ -142,7 +151,10 @@ class MPCFollowerPolicy(FollowerPolicy):
         # needs most of the horizon to turn away
         coll = np.tensordot(0.97 ** np.arange(H), self.w_near * near ** 2 + 1e4 * (d < self.r_hit), axes=(0, 0))
         size = 4.0 * np.abs(self.mods[:, 0]) / math.pi + 2.0 * np.abs(1.0 - self.mods[:, 1])
-        switch = (np.arange(K)[None, :] != self.prev.reshape(N, 1)) * 1.0
+        # switching to another modification costs, going back to the nominal law does not (a
+        # switching cost at least a modification's own would hold that modification for good)
+        k_ = np.arange(K)[None, :]
+        switch = ((k_ != self.prev.reshape(N, 1)) & (k_ != self.nominal)) * self.w_switch
         cost = coll + size[None, :] + switch
         return {"cost": cost, "collision": coll, "min_distance": d.min(axis=0),
                 "first": first, "positions": pos, "expected": expected, "shape": (E, F)}
