@@ -2,7 +2,7 @@
 scan tracker (what a vessel senses), on the tracker's discs with the true velocities, and on
 the true obstacle and fellow-follower states.
 
-    python bench/mpc_perception_gap.py --episodes 40 --seed 900000 --obstacles 5 [--safety-m 10] [--json out.json]
+    python bench/mpc_perception_gap.py --episodes 40 --seed 900000 --obstacles 5 [--safety-m 8] [--json out.json]
 
 The second and third runs are diagnostics, not policies: they hand the planner what no node
 could have (the true velocity of the nearest true thing to each tracked disc; the world's
@@ -40,7 +40,7 @@ class TrueDiscs:
     def reset(self, env_mask=None):
         pass
 
-    def update(self, eta, ranges, range_max):
+    def update(self, eta, ranges, range_max, formation_velocity=None):
         w = TrueDiscs.world
         E, F = eta.shape[:2]
         C = w.n_circles
@@ -66,8 +66,8 @@ class TrueVelocities(mpc.ScanTracker):
 
     world = None
 
-    def update(self, eta, ranges, range_max):
-        cen, rad, vel, on = super().update(eta, ranges, range_max)
+    def update(self, eta, ranges, range_max, formation_velocity=None):
+        cen, rad, vel, on = super().update(eta, ranges, range_max, formation_velocity)
         TrueDiscs.world = TrueVelocities.world
         tc, tr, tv, ton = TrueDiscs().update(eta, ranges, range_max)
         d = np.hypot(cen[:, :, :, None, 0] - tc[:, :, None, :, 0], cen[:, :, :, None, 1] - tc[:, :, None, :, 1]) \
@@ -83,7 +83,7 @@ def main(argv=None) -> int:
     ap.add_argument("--obstacles", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--seed", type=int, default=900_000)
-    ap.add_argument("--safety-m", type=float, default=10.0, help="the planner's safety_m in every run")
+    ap.add_argument("--safety-m", type=float, default=8.0, help="the planner's safety_m in every run (mpc's default)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     out = {}

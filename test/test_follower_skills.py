@@ -15,7 +15,6 @@ import math
 from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from usv_formation.core import formation as fm
 from usv_formation.core.guidance import PlaceKeeping, SteeringParams, heading_rudder, place_command
@@ -126,14 +125,11 @@ def _evade(v_obs, r_obs=5.0, t_cross=20.0, duration=120.0):
 CROSSINGS = [(0.0, 1.5), (0.0, -1.5), (1.0, 1.0), (-1.5, 0.5), (1.5, -0.5), (0.0, 0.7)]
 
 
-@pytest.mark.xfail(strict=True, reason="the scan tracker's motion estimate across beams is too coarse (24 beams): "
-                                        "measured on this set, (-1.5, 0.5) is hit and (1.0, 1.0) has not re-formed "
-                                        "by 120 s; with true obstacle states in place of the tracker the same planner "
-                                        "cleared (0, 1.5), (1, 1) and (-1.5, 0.5) by > 9 m and re-formed within 0.1 m "
-                                        "(issue 11 note)")
 def test_mpc_evades_a_crossing_obstacle_from_its_scans_and_reforms():
     """Every crossing: never within the hull radius plus 1 m of the obstacle, and back within
-    2 m of the place by 120 s."""
+    2 m of the place by 120 s. (With the scan tracker's earlier alpha-beta velocities,
+    (-1.5, 0.5) was hit and (1, 1) had not re-formed by 120 s; with the constant-velocity
+    circle fit all six clear it by 9.4-10.3 m and re-form within 0.03 m.)"""
     results = {v: _evade(v) for v in CROSSINGS}
     radius = FormationParams.from_file().vessel_radius
     bad = {v: r for v, r in results.items() if not (r[0] > radius + 1.0 and r[1] < 2.0)}

@@ -26,9 +26,11 @@ angle (``needs_rudder``). Driving the virtual leader (the default configuration)
   10 obstacles); ``speed_limit`` 0 keeps it still (Fig. 10's hexagon);
 - near the goal it slows down as the LOS leader does (speed at most ``speed_limit`` x
   distance / ``slow_down_distance``), and once within ``goal_radius`` of the goal it holds
-  there (rudder 0, speed 0) until the episode ends: the policy was trained on episodes that
-  end at the goal and would otherwise circle it, dragging the formation around, and a leader
-  braking from 4 m/s to 0 at the goal makes the followers overshoot their places;
+  there until the episode ends: rudder 0, the speed ramped down from its arrival value at
+  ``hold_decel`` (0.15 m/s^2) to 0. The policy was trained on episodes that end at the goal
+  and would otherwise circle it, dragging the formation around; a leader braking from 4 m/s
+  to 0 at the goal, or from its 1.3 m/s at the goal radius to 0 at once, makes the followers
+  overshoot their places (a fixed place overshot is a loop of the turning circle to regain);
 - a scenario with a waypoint path ending at the sensed goal (Panama) is followed by pure
   pursuit: the goal the network observes is the path point ``route_lookahead`` metres ahead
   (:mod:`usv_formation.core.route`); slowing down and the hold refer to the true goal.
@@ -65,7 +67,9 @@ def _learned_options(what: str, model_file: str) -> dict:
     return {"model": ("", str, f"{what} checkpoint ({Path(model_file).suffix} with its .json sidecar; "
                                f"default the shipped models/{model_file})"),
             "speed_limit": (math.nan, float, "m/s; the policy's speed range is scaled to [0, speed_limit] "
-                                             "(default cruise_speed)")}
+                                             "(default cruise_speed)"),
+            "hold_decel": (0.15, float, "m/s^2; at the goal the speed ramps down from its arrival value at this "
+                                        "rate (inf: stop at once)")}
 
 
 def _mask(env_mask):

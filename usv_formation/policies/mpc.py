@@ -7,8 +7,10 @@ of it, each simulated over a horizon, the cheapest one applied, again every cont
 Per follower:
 
 1. **Obstacles**: discs fitted to the clusters of the own lidar returns, each moving with the
-   velocity its cluster showed over successive scans (:class:`~usv_formation.policies.scan_tracker.ScanTracker`);
-   other followers are such discs too (there is no follower-to-follower channel).
+   velocity of a constant-velocity circle fit to its returns of the last seconds
+   (:class:`~usv_formation.policies.scan_tracker.ScanTracker`); other followers are such
+   discs too (there is no follower-to-follower channel), a small one without a fit taken to
+   move with the formation (the leader's velocity).
 2. **Nominal law**: :func:`usv_formation.core.guidance.place_command` toward the expected
    position (eqs. 2-3, from the leader's odometry), the leader carried forward at its current
    velocity over the horizon; the heading through the PD rudder law.
@@ -63,12 +65,12 @@ class MPCFollowerPolicy(FollowerPolicy):
 
     options = {
         "horizon_s": (10.0, float, "s; prediction horizon of every modification"),
-        "safety_m": (10.0, float, "m; a predicted disc closer than this costs"),
+        "safety_m": (8.0, float, "m; a predicted disc closer than this costs"),
         "hit_margin_m": (0.75, float, "m added to the hull radius for a predicted hit"),
     }
     needs_rudder = True
 
-    def __init__(self, ctx: FollowerContext, n_envs: int = 1, *, horizon_s: float = 10.0, safety_m: float = 10.0,
+    def __init__(self, ctx: FollowerContext, n_envs: int = 1, *, horizon_s: float = 10.0, safety_m: float = 8.0,
                  hit_margin_m: float = 0.75, rollout_dt: float = 0.25, near_weight: float = 100.0,
                  place_keeping: PlaceKeeping | None = None, nominal_only: bool = False, switch_weight: float = 0.3, evade_speed: float = 2.0, **_ignored):
         self.ctx = ctx
@@ -113,9 +115,9 @@ class MPCFollowerPolicy(FollowerPolicy):
         s = senses
         E, F = s.shape
         c = self.ctx
-        cen, rad, cvel, on = self.tracker.update(s.eta, s.ranges, s.range_max)
         chi, expected, lead_v = place_from_leader(s.leader_eta, s.leader_nu, c.offsets_d, c.offsets_theta,
                                                   c.fp.min_course_speed)
+        cen, rad, cvel, on = self.tracker.update(s.eta, s.ranges, s.range_max, formation_velocity=lead_v)
         N, H, K = E * F, self.horizon, len(self.mods)
         M = N * K
         if self._batch is None or self._batch.n_envs != M:

@@ -36,12 +36,13 @@ Parameters:
   baselines; they steer for the goal, not along a waypoint path), ``gppo`` (the trained G-PPO
   leader: GRU memory carried between steps and cleared at a new episode, speed range
   [0, ``speed_limit``], slowing down within ``slow_down_distance`` of the goal, a hold (rudder
-  0, speed 0) once within ``goal_radius`` of it), ``sac``, ``ddpg`` (the stable-baselines3
+  0, the speed ramped down to 0 at ``hold_decel``) once within ``goal_radius`` of it), ``sac``, ``ddpg`` (the stable-baselines3
   leaders, driven as ``gppo`` is). An unknown name is refused, listing the known ones.
 - the policy's options (its class's ``options``): ``model`` (learned policies; default the
   shipped ``usv_formation/models/gppo_leader.pt``, ``sac_leader.zip`` or ``ddpg_leader.zip``;
   a missing file or sidecar stops the node, exit status 2, naming the parameter and the path),
-  ``speed_limit`` (learned policies; m/s, default ``cruise_speed``), ``baseline_params``
+  ``speed_limit`` (learned policies; m/s, default ``cruise_speed``), ``hold_decel`` (learned
+  policies; m/s^2, default 0.15, ``inf`` stops at once), ``baseline_params``
   (``apf``, ``dwa``: parameter file, default the shipped ``params/baselines.yaml``).
 - ``scenario`` (string, optional): scenario name or file; gives the leader's waypoint path,
   its goal until a ``leader/goal`` arrives, and the defaults of ``cruise_speed``,
