@@ -225,12 +225,13 @@ def test_dead_vessel_is_skipped_then_resumes(processes, ns, make_agent):
     agent.spin_until(lambda: agent.status.get("total_steps", 0) >= 5, 20, "first steps")
     agent.muted.add("follower_1")
     agent.spin_until(lambda: "follower_1" in agent.status.get("dead", []), 10, "follower_1 declared dead")
-    s_dead = agent.status["total_steps"]
-    t0 = time.monotonic()
-    # without follower_1 the run goes on at the agents' pace, not one step per timeout
-    agent.spin_until(lambda: agent.status.get("total_steps", 0) >= s_dead + 20, 5, "steps without follower_1")
-    assert time.monotonic() - t0 < 20 * 0.3, "dead follower_1 is still waited for"
+    s_dead, waited = agent.status["total_steps"], agent.status["timeout_steps"]
+    # without follower_1 the run goes on at the agents' pace: every step is taken on the last
+    # live answer, none by the lockstep timer (a live agent late past the timeout would show
+    # as its own miss, checked below)
+    agent.spin_until(lambda: agent.status.get("total_steps", 0) >= s_dead + 20, 20, "steps without follower_1")
     st = agent.status
+    assert st["timeout_steps"] == waited, "dead follower_1 is still waited for"
     assert st["misses"]["follower_1"] >= 2 + 20 - 1
     assert all(st["misses"][v] == 0 for v in VESSELS if v != "follower_1")
     # follower_1 comes back: its first answer makes it active again, misses stop growing

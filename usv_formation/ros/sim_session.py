@@ -220,6 +220,7 @@ class SimSession:
         self.n_stale = 0
         self.n_clamped = 0
         self.waiting = False  # lockstep: nobody answered the last observation before the timeout
+        self.timeout_steps = 0  # lockstep: steps taken by the timer (someone not answering was waited for)
         self.rudder_rate = np.zeros(V)  # mean actual rudder rate over the last control period (rad/s)
         self._rud = np.zeros((1, V))
         self._spd = np.zeros((1, V))
@@ -241,7 +242,7 @@ class SimSession:
             "misses": dict(zip(self.vessels, self.misses)),
             "dead": [v for v, c in zip(self.vessels, self.consecutive) if c >= self.dead_after],
             "rejected": self.n_rejected, "stale": self.n_stale, "clamped": self.n_clamped,
-            "waiting_for_agents": self.waiting, "step_ms": round(self.step_ms, 3),
+            "waiting_for_agents": self.waiting, "timeout_steps": self.timeout_steps, "step_ms": round(self.step_ms, 3),
             # which vessels are in collision now (a trainer puts eq. 22's penalty on the right one)
             "collided": [v for v, c in zip(self.vessels, self.world.obs["collided"][0]) if c],
         }
@@ -452,6 +453,7 @@ class SimSession:
         if newly:
             self.io.log("warning", f"{newly} missed {self.dead_after} steps in a row: no longer waited for "
                                    f"until they answer again (dead_agent_policy '{self.cfg['dead_agent_policy']}')")
+        self.timeout_steps += 1
         self._step_lockstep()
 
     def poll(self) -> None:
