@@ -91,22 +91,14 @@ def main(argv=None) -> int:
     from usv_formation.learn import mappo
 
     orig = mappo.make_formation_task
-    for label in ("scan tracker", "tracker discs, true velocities", "true states"):
-        if label == "tracker discs, true velocities":
-            mpc.ScanTracker = TrueVelocities
+    seen_as = {"scan tracker": None, "tracker discs, true velocities": TrueVelocities, "true states": TrueDiscs}
+    for label, tracker in seen_as.items():
+        if tracker is not None:
+            mpc.ScanTracker = tracker
 
-            def bound(*args, **kwargs):
+            def bound(*args, _tracker=tracker, **kwargs):
                 task = orig(*args, **kwargs)
-                TrueVelocities.world = task.world
-                return task
-
-            mappo.make_formation_task = bound
-        if label == "true states":
-            mpc.ScanTracker = TrueDiscs
-
-            def bound(*args, **kwargs):
-                task = orig(*args, **kwargs)
-                TrueDiscs.world = task.world
+                _tracker.world = task.world  # the diagnostic trackers read the true states of this world
                 return task
 
             mappo.make_formation_task = bound
