@@ -231,7 +231,7 @@ def test_trained_leader_drives_the_formation_task_and_holds_at_its_goal():
     assert cmds[..., 1].max() > 3.5  # and it does use it
     assert arrived[-1].sum() >= 3  # the shipped leader reaches its goal past one obstacle
     # then holds there: rudder amidships, the speed ramped down from its arrival value at
-    # hold_decel (0.15 m/s^2) to a standstill that lasts
+    # hold_decel (0.3 m/s^2) to a standstill that lasts
     assert np.all(cmds[arrived][:, 0] == 0.0)
     dt, decel = task.world.dt, rec.inner.policy.hold_decel
     for e in range(4):

@@ -27,7 +27,7 @@ angle (``needs_rudder``). Driving the virtual leader (the default configuration)
 - near the goal it slows down as the LOS leader does (speed at most ``speed_limit`` x
   distance / ``slow_down_distance``), and once within ``goal_radius`` of the goal it holds
   there until the episode ends: rudder 0, the speed ramped down from its arrival value at
-  ``hold_decel`` (0.15 m/s^2) to 0. The policy was trained on episodes that end at the goal
+  ``hold_decel`` (0.3 m/s^2) to 0. The policy was trained on episodes that end at the goal
   and would otherwise circle it, dragging the formation around; a leader braking from 4 m/s
   to 0 at the goal, or from its 1.3 m/s at the goal radius to 0 at once, makes the followers
   overshoot their places (a fixed place overshot is a loop of the turning circle to regain);
@@ -68,7 +68,7 @@ def _learned_options(what: str, model_file: str) -> dict:
                                f"default the shipped models/{model_file})"),
             "speed_limit": (math.nan, float, "m/s; the policy's speed range is scaled to [0, speed_limit] "
                                              "(default cruise_speed)"),
-            "hold_decel": (0.15, float, "m/s^2; at the goal the speed ramps down from its arrival value at this "
+            "hold_decel": (0.3, float, "m/s^2; at the goal the speed ramps down from its arrival value at this "
                                         "rate (inf: stop at once)")}
 
 
@@ -116,7 +116,7 @@ class LearnedLeaderPolicy(LeaderPolicy):
     def __init__(self, ctx: LeaderContext, n_envs: int = 1, *, model: str | Path | None = None,
                  speed_limit: float = math.nan, cruise_speed: float = math.nan, goal_radius: float = math.nan,
                  slow_down_distance: float = 30.0, route_lookahead: float = 150.0, hold: bool = True,
-                 route: bool = True, hold_decel: float = 0.15, **_ignored):
+                 route: bool = True, hold_decel: float = 0.3, **_ignored):
         from .checkpoints import shipped_model  # noqa: PLC0415 - torch only when used
 
         vp = ctx.vp

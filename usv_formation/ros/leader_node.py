@@ -42,7 +42,7 @@ Parameters:
   shipped ``usv_formation/models/gppo_leader.pt``, ``sac_leader.zip`` or ``ddpg_leader.zip``;
   a missing file or sidecar stops the node, exit status 2, naming the parameter and the path),
   ``speed_limit`` (learned policies; m/s, default ``cruise_speed``), ``hold_decel`` (learned
-  policies; m/s^2, default 0.15, ``inf`` stops at once), ``baseline_params``
+  policies; m/s^2, default 0.3, ``inf`` stops at once), ``baseline_params``
   (``apf``, ``dwa``: parameter file, default the shipped ``params/baselines.yaml``).
 - ``scenario`` (string, optional): scenario name or file; gives the leader's waypoint path,
   its goal until a ``leader/goal`` arrives, and the defaults of ``cruise_speed``,
