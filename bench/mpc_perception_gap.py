@@ -60,6 +60,19 @@ class TrueDiscs:
         return cen, rad, vel, on
 
 
+def nearest_true_thing(world, eta, centres):
+    """For tracked disc ``centres`` (E, F, C, 2): the true thing (circle or other follower of
+    ``world``) whose surface is nearest each, as its index (circles first, then followers), the
+    distance to its surface (m) and its true velocity (E, F, C, 2)."""
+    TrueDiscs.world = world
+    tc, tr, tv, ton = TrueDiscs().update(eta, None, None)
+    d = np.hypot(centres[:, :, :, None, 0] - tc[:, :, None, :, 0], centres[:, :, :, None, 1] - tc[:, :, None, :, 1]) \
+        - tr[:, :, None, :]
+    d = np.where(ton[:, :, None, :], d, np.inf)
+    j = d.argmin(axis=-1)
+    return j, d.min(axis=-1), np.take_along_axis(tv, j[..., None].repeat(2, axis=-1), axis=2)
+
+
 class TrueVelocities(mpc.ScanTracker):
     """The scan tracker's discs, each given the true velocity of the true thing (circle or other
     follower) whose surface is nearest its centre."""
@@ -68,12 +81,7 @@ class TrueVelocities(mpc.ScanTracker):
 
     def update(self, eta, ranges, range_max, formation_velocity=None):
         cen, rad, vel, on = super().update(eta, ranges, range_max, formation_velocity)
-        TrueDiscs.world = TrueVelocities.world
-        tc, tr, tv, ton = TrueDiscs().update(eta, ranges, range_max)
-        d = np.hypot(cen[:, :, :, None, 0] - tc[:, :, None, :, 0], cen[:, :, :, None, 1] - tc[:, :, None, :, 1]) \
-            - tr[:, :, None, :]
-        j = np.where(ton[:, :, None, :], d, np.inf).argmin(axis=-1)
-        true_v = np.take_along_axis(tv, j[..., None].repeat(2, axis=-1), axis=2)
+        true_v = nearest_true_thing(TrueVelocities.world, eta, cen)[2]
         return cen, rad, np.where(on[..., None], true_v, vel), on
 
 

@@ -24,7 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from mpc_perception_gap import TrueDiscs  # noqa: E402
+from mpc_perception_gap import nearest_true_thing  # noqa: E402
 
 from usv_formation.core.scan_orca import place_from_leader  # noqa: E402
 from usv_formation.core.senses import follower_senses  # noqa: E402
@@ -59,7 +59,6 @@ def main(argv=None) -> int:
     ctx = FollowerContext.from_world(task.world)
     follow = EngineFollowers(FOLLOWER_POLICIES.get("mpc")(ctx, n), task.world)
     tracker = ScanTracker((n, ctx.n_followers), task.world.dt)
-    TrueDiscs.world = task.world
     C = task.world.n_circles
     parts = {"circle": [], "hull": [], "fitted": [], "not fitted": []}
     for k in range(a.steps):
@@ -67,14 +66,9 @@ def main(argv=None) -> int:
         _, _, lead_v = place_from_leader(s.leader_eta, s.leader_nu, ctx.offsets_d, ctx.offsets_theta,
                                          ctx.fp.min_course_speed)
         cen, rad, vel, on = tracker.update(s.eta, s.ranges, s.range_max, formation_velocity=lead_v)
-        tc, tr, tv, ton = TrueDiscs().update(s.eta, s.ranges, s.range_max)
-        d = np.hypot(cen[:, :, :, None, 0] - tc[:, :, None, :, 0], cen[:, :, :, None, 1] - tc[:, :, None, :, 1]) \
-            - tr[:, :, None, :]
-        d = np.where(ton[:, :, None, :], d, np.inf)
-        j = d.argmin(axis=-1)
-        true_v = np.take_along_axis(tv, j[..., None].repeat(2, axis=-1), axis=2)
+        j, surface, true_v = nearest_true_thing(task.world, s.eta, cen)
         dist = np.hypot(cen[..., 0] - s.eta[..., None, 0], cen[..., 1] - s.eta[..., None, 1])
-        scored = on & (d.min(axis=-1) < 3.0) & (dist < a.near)
+        scored = on & (surface < 3.0) & (dist < a.near)
         if k >= a.warmup:
             err = np.hypot(*(vel - true_v)[scored].T)
             fitted = tracker.fitted.reshape(scored.shape)[scored]

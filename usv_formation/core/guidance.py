@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .senses import LeaderSenses, leader_senses
+from .vessel import body_to_world
 from .world import World
 
 
@@ -266,9 +267,8 @@ def place_command(eta, nu, place, chi, lead_vel, steering: SteeringParams, pk: P
     v_track = np.clip(v_lead + pk.along_gain * a, 0.0, steering.max_speed)
     # the place fixed: a point, reached by turning to it where the turning circle allows
     d = np.hypot(rel[..., 0], rel[..., 1])
-    cp, sp = np.cos(psi), np.sin(psi)
-    xb = cp * rel[..., 0] + sp * rel[..., 1]
-    yb = -sp * rel[..., 0] + cp * rel[..., 1]
+    rel_body = body_to_world(-psi, rel)  # the place in the own body frame
+    xb, yb = rel_body[..., 0], rel_body[..., 1]
     R = pk.turn_radius_m
     side = np.where(yb >= 0, 1.0, -1.0)
     # 5 % margin: a point on the circle itself is reached only by an exact full-rudder turn

@@ -72,7 +72,8 @@ class MPCFollowerPolicy(FollowerPolicy):
 
     def __init__(self, ctx: FollowerContext, n_envs: int = 1, *, horizon_s: float = 10.0, safety_m: float = 8.0,
                  hit_margin_m: float = 0.75, rollout_dt: float = 0.25, near_weight: float = 100.0,
-                 place_keeping: PlaceKeeping | None = None, nominal_only: bool = False, switch_weight: float = 0.3, evade_speed: float = 2.0, **_ignored):
+                 place_keeping: PlaceKeeping | None = None, nominal_only: bool = False, switch_weight: float = 0.3,
+                 evade_speed: float = 2.0, **_ignored):
         self.ctx = ctx
         self.n_envs = int(n_envs)
         self.dt = float(ctx.time_step)

@@ -12,9 +12,9 @@ obstacle's rim, and one beam's range, as the rim slides through it, says how fas
 crosses. So each track's velocity comes from a **constant-velocity circle fit** to all its
 returns of the last ``window_s`` seconds (:func:`fit_moving_disc`: centre, velocity and
 radius by Gauss-Newton, ``|p_i - (c + v t_i)| = r``), which recovers a circle's velocity
-almost exactly once the track has ``min_scans`` scans (measured: median error 0.00 m/s,
-90th percentile 0.94 m/s over all circle samples, short tracks included;
-``bench/tracker_velocity_error.py``). A track is kept by its returns: a cluster belongs to a
+almost exactly once the track has ``min_scans`` scans (measured over all circle samples near
+a follower: median error 0.00 m/s; the 90th percentile, 3.17 m/s, is new tracks before their
+third scan; ``bench/tracker_velocity_error.py``). A track is kept by its returns: a cluster belongs to a
 fitted track if one of its returns lies within ``match_m`` of that track's predicted rim,
 else to the nearest predicted centre within ``gate``.
 
@@ -119,7 +119,6 @@ class ScanTracker:
     beam (a lit arc is the near side of the thing), so that the disc covers the gaps between
     beams and the unseen far side. Its velocity: module docstring."""
 
-
     def __init__(self, shape: tuple[int, ...], time_step: float, *, gap: float = 6.0, gate: float = 6.0,
                  match_m: float = 1.5, window_s: float = 6.0, min_scans: int = 3, rms_max: float = 0.3,
                  small_span_m: float = 5.5, max_speed: float = 5.0, min_radius: float = 1.5,
@@ -135,19 +134,17 @@ class ScanTracker:
         self.prior_weights = np.array([1 / 20.0, 1 / 20.0, 1 / 3.0, 1 / 3.0, 1 / 6.0])
         n = int(np.prod(self.shape))
         self._tracks: list[list[dict]] = [[] for _ in range(n)]
-        self._t = np.zeros(n)
+        self._t = 0.0  # s, scans seen x time step; track times are only compared with each other
         self.fitted = np.zeros((n, len(BEAM_ANGLES)), dtype=bool)
 
     def reset(self, env_mask=None) -> None:
         if env_mask is None:
             self._tracks = [[] for _ in self._tracks]
-            self._t[:] = 0.0
             return
         m = np.zeros(self.shape, dtype=bool)
         m[np.asarray(env_mask, dtype=bool)] = True
         for i in np.flatnonzero(m.reshape(-1)):
             self._tracks[i] = []
-            self._t[i] = 0.0
 
     def _disc(self, pts, rng, own, members):
         cp = pts[members]
@@ -160,6 +157,10 @@ class ScanTracker:
         r = min(max(0.5 * span, fill, self.min_radius), self.max_radius)
         u = (pts[k] - own) / max(rng[k], 1e-9)
         return pts[k] + r * u, r, span
+
+    def _accepted(self, x, rms) -> bool:
+        """A fit that explains the returns (RMS residual below ``rms_max``) at a possible speed."""
+        return rms < self.rms_max and math.hypot(x[2], x[3]) <= self.max_speed
 
     def _match(self, tracks, cp, centre, t):
         best, best_s = None, np.inf
@@ -196,9 +197,9 @@ class ScanTracker:
         vel = np.zeros((n_v, B, 2))
         on = np.zeros((n_v, B), dtype=bool)
         self.fitted = np.zeros((n_v, B), dtype=bool)
+        self._t += self.dt
+        t = self._t
         for i in range(n_v):
-            self._t[i] += self.dt
-            t = self._t[i]
             lab = cluster_beams(flat_p[i], flat_h[i], self.gap, rng[i], 1.3 * self.beam_step)
             old, new = self._tracks[i], []
             for c in range(int(lab.max()) + 1):
@@ -221,10 +222,10 @@ class ScanTracker:
                         x0 = np.array([centre[0], centre[1], v[0], v[1], min(radius, 6.0)])
                     x, rms = fit_moving_disc(ts - t, ps, x0, self.prior_weights)
                     recent = ts > t - self.min_scans * self.dt + 1e-9
-                    if not (rms < self.rms_max and math.hypot(x[2], x[3]) <= self.max_speed) and recent.sum() >= 3:
+                    if not self._accepted(x, rms) and recent.sum() >= 3:
                         # a turning hull moves at no constant velocity over the window: its last scans only
                         x, rms = fit_moving_disc(ts[recent] - t, ps[recent], x0, self.prior_weights)
-                    if rms < self.rms_max and math.hypot(x[2], x[3]) <= self.max_speed:
+                    if self._accepted(x, rms):
                         fit, v = x, x[2:4].copy()
                         self.fitted[i, c] = True
                 if fit is None and formation_v is not None and span < self.small_span_m:
