@@ -34,15 +34,18 @@ def _wire(msg):
     return deserialize_message(serialize_message(msg), type(msg))
 
 
-def _node_msgs(world, i: int):
-    """What follower ``i`` (1-based) receives from sim_node for the world's current state."""
+def _node_msgs(world, i: int, fellows: bool = True):
+    """What follower ``i`` (1-based) receives from sim_node for the world's current state; with
+    ``fellows``, the other followers' odometry as well (in index order)."""
     stamp = convert.stamp_from_seconds(float(world.t[0]))
     eta, nu, rudder = world.vessels.eta[0], world.vessels.nu[0], world.vessels.rudder[0]
     v = f"follower_{i}"
+    others = [_wire(convert.odom_msg(stamp, f"follower_{j}", eta[j], nu[j]))
+              for j in range(1, world.n_followers + 1) if j != i] if fellows else None
     return (_wire(convert.odom_msg(stamp, v, eta[i], nu[i])),
             _wire(convert.scan_msg(stamp, v, world.obs["follower_scan"][0, i - 1])),
             _wire(convert.odom_msg(stamp, "leader", eta[0], nu[0])),
-            _wire(convert.joint_state_msg(stamp, v, rudder[i])))
+            _wire(convert.joint_state_msg(stamp, v, rudder[i])), others)
 
 
 @pytest.mark.parametrize("scenario,overrides,seed", CASES)
@@ -60,8 +63,10 @@ def test_follower_policy_node_path_equals_engine_path(name, scenario, overrides,
         s = follower_senses(w)
         cmd = engine.act(s)
         for i in range(F):
-            ns = follower_senses_from_msgs(*_node_msgs(w, i + 1))
-            for field in ("eta", "nu", "rudder", "ranges"):
+            # a node subscribes to the fellows' odometry only for a policy that uses it
+            ns = follower_senses_from_msgs(*_node_msgs(w, i + 1, nodes[i].needs_fellows))
+            fields = ("eta", "nu", "rudder", "ranges") + (("fellow_eta", "fellow_nu") if nodes[i].needs_fellows else ())
+            for field in fields:
                 np.testing.assert_allclose(getattr(ns, field)[0, 0], getattr(s, field)[0, i], rtol=0, atol=1e-9,
                                            err_msg=f"{name}: sense {field} of follower {i + 1} at step {k}")
             np.testing.assert_allclose(ns.leader_eta[0], s.leader_eta[0], rtol=0, atol=1e-9)

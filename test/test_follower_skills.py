@@ -164,7 +164,8 @@ def test_mpc_going_back_to_the_nominal_law_costs_no_switching():
     pol.prev[:] = int(np.flatnonzero((pol.mods[:, 0] > 0.5) & (pol.mods[:, 1] == 1.0))[0])  # 40 deg to port
     w = World(load_scenario("random_arena", {"n_dynamic_obstacles": 1}), 1, with_followers=True, seed=3)
     s = follower_senses(w)
-    s = replace(s, ranges=np.full_like(s.ranges, s.range_max))  # no return at all: no obstacle, no fellow
+    # no return at all and no shared fellow states: nothing in sight
+    s = replace(s, ranges=np.full_like(s.ranges, s.range_max), fellow_eta=None, fellow_nu=None)
     plan = pol.plan(s)
     assert np.all(plan["collision"] == 0.0)
     assert np.all(plan["cost"].argmin(axis=-1) == pol.nominal)

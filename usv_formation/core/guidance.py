@@ -224,9 +224,13 @@ class PlaceKeeping:
     brake_decel: float = 0.6        # m/s^2; the speed profile that stops the hull at the place
     creep_speed: float = 0.3        # m/s; least speed towards a fixed place not yet reached
     park_m: float = 0.6             # m; this close to a fixed place: stop
-    overshoot_m: float = 1.0        # m; a fixed place behind and this close: stop (no loop)
+    overshoot_m: float = 0.8        # m; a fixed place behind and this close: stop (no loop)
     steady_m: float = 1.5           # m; the last metres to a fixed place: hold the heading (at
                                     # creeping speed the rudder only swings the bow about)
+    hold_m: float = 1.6             # m; a hull already stopped this close to a fixed place it cannot
+    still_speed: float = 0.2        # creep to stays stopped (m/s: "stopped"): the place drifts a few
+                                    # cm as the leader's heading settles, and leaving would mean a
+                                    # 40-50 m loop; d_e^2 (2 m) is the tolerance of a formed place
 
 
 def place_command(eta, nu, place, chi, lead_vel, steering: SteeringParams, pk: PlaceKeeping = PlaceKeeping()):
@@ -246,7 +250,8 @@ def place_command(eta, nu, place, chi, lead_vel, steering: SteeringParams, pk: P
       least ``creep_speed``); if inside, the hull holds its heading at ``clear_speed`` until the
       place is outside, and then turns to it (a loop instead of an orbit). Within ``park_m``,
       or with the place behind and within ``overshoot_m``, it stops; over the last ``steady_m``
-      it holds its heading.
+      it holds its heading. A hull already stopped (surge below ``still_speed``) within ``hold_m``
+      of a place it cannot creep to (behind it, or inside the turning circle) stays stopped.
 
     Returns ``(psi_desired, speed)``.
     """
@@ -274,7 +279,9 @@ def place_command(eta, nu, place, chi, lead_vel, steering: SteeringParams, pk: P
     # 5 % margin: a point on the circle itself is reached only by an exact full-rudder turn
     inside = np.hypot(xb, yb - side * R) < 1.05 * R
     bearing = np.arctan2(yb, xb)
-    stop = (d < pk.park_m) | ((xb < 0) & (d < pk.overshoot_m))
+    u = np.asarray(nu, dtype=float)[..., 0]
+    stop = (d < pk.park_m) | ((xb < 0) & (d < pk.overshoot_m)) \
+        | ((u < pk.still_speed) & (d < pk.hold_m) & ((xb < 0) | inside))
     psi_fix = np.where(stop | inside | (d < pk.steady_m), psi, psi + bearing)
     v_fix = np.minimum(np.sqrt(2.0 * pk.brake_decel * np.maximum(d - pk.park_m / 2, 0.0)),
                        np.where(inside, pk.clear_speed, pk.approach_speed))

@@ -21,14 +21,16 @@ field          what                                            ROS source
 =============  ==============================================  ==============================
 
 Follower ``i`` (``follower_node``): ``t``, ``eta``, ``nu``, ``rudder``, ``ranges`` of its own
-(``follower_<i>/odom``, ``/joint_states``, ``/scan``) and the virtual leader's odometry
-``leader_eta``, ``leader_nu`` (``leader/odom``, broadcast to the formation). The formation
-shares nothing else: there is no follower-to-follower channel, so the other followers are
-known only where the own lidar sees their hulls. The follower's place in the formation, its
-offset ``(d_i, theta_i)``, is configuration (the scenario), not a sense.
+(``follower_<i>/odom``, ``/joint_states``, ``/scan``), the virtual leader's odometry
+``leader_eta``, ``leader_nu`` (``leader/odom``, broadcast to the formation) and the states the
+formation shares: ``fellow_eta``, ``fellow_nu``, the odometry of every *other* follower
+(``follower_<j>/odom``, j != i, in index order), as the paper's followers share their states
+(DESIGN.md, Senses and policies). A policy that uses them says so (``needs_fellows``); a node
+of one that does not subscribes to none. The follower's place in the formation, its offset
+``(d_i, theta_i)``, is configuration (the scenario), not a sense.
 
-Not sensed, hence in no policy's input: obstacle, ship and other vessels' positions and
-velocities (a lidar return is a range only), the true ORCA velocity of the engine
+Not sensed, hence in no policy's input: obstacle and ship positions and velocities (a lidar
+return is a range only), the true ORCA velocity of the engine
 (``World.obs["orca_velocity"]``), clearances and collision flags. Those feed the rewards,
 the episode's outcome and, in training, the centralised critic.
 
@@ -39,7 +41,8 @@ ranges to float32 for the same reason, so both paths see identical numbers. Yaw 
 [-pi, pi), as an odometry quaternion gives it.
 
 Arrays are batched: leader fields ``(E, ...)``, follower fields ``(E, F, ...)`` with the
-leader's odometry ``(E, 3)``; a node holds ``E = F = 1``.
+leader's odometry ``(E, 3)`` and the fellows' ``(E, F, G, 3)`` (``G = F - 1`` in the engine, the
+formation's followers less one in a node); a node holds ``E = F = 1``.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ import numpy as np
 from .lidar import MAX_RANGE, N_BEAMS, beam_angles
 
 __all__ = ["BEAM_ANGLES", "LeaderSenses", "FollowerSenses", "leader_senses", "follower_senses", "as_scan_ranges",
-           "wrap_yaw"]
+           "wrap_yaw", "fellow_index"]
 
 BEAM_ANGLES = beam_angles(N_BEAMS)  # rad in the body frame, counter-clockwise from the bow
 
@@ -96,6 +99,8 @@ class FollowerSenses:
     leader_eta: np.ndarray  # (E, 3)
     leader_nu: np.ndarray  # (E, 3)
     range_max: float = MAX_RANGE
+    fellow_eta: np.ndarray | None = None  # (E, F, G, 3) the other followers' poses; None: not received
+    fellow_nu: np.ndarray | None = None  # (E, F, G, 3) their body velocities
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -117,5 +122,14 @@ def follower_senses(world) -> FollowerSenses:
     eta = world.vessels.eta.copy()
     eta[..., 2] = wrap_yaw(eta[..., 2])
     nu = world.vessels.nu
+    F = eta.shape[1] - 1
+    others = fellow_index(F)
     return FollowerSenses(world.t.copy(), eta[:, 1:], nu[:, 1:].copy(), world.vessels.rudder[:, 1:].copy(),
-                          as_scan_ranges(world.obs["follower_scan"]), eta[:, 0], nu[:, 0].copy())
+                          as_scan_ranges(world.obs["follower_scan"]), eta[:, 0], nu[:, 0].copy(),
+                          fellow_eta=eta[:, 1:][:, others], fellow_nu=nu[:, 1:][:, others])
+
+
+def fellow_index(n_followers: int) -> np.ndarray:
+    """(F, F - 1): for follower i (0-based), the other followers' indices in order."""
+    F = int(n_followers)
+    return np.array([[j for j in range(F) if j != i] for i in range(F)], dtype=np.int64).reshape(F, max(F - 1, 0))

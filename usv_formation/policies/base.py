@@ -96,11 +96,14 @@ class LeaderPolicy:
 
 class FollowerPolicy:
     """Base of follower decision makers (module docstring); ``options`` and ``needs_rudder`` as
-    for :class:`LeaderPolicy`."""
+    for :class:`LeaderPolicy`; ``needs_fellows``: the policy uses the other followers' shared
+    states (``FollowerSenses.fellow_eta`` / ``fellow_nu``; a node then subscribes to their
+    odometry and waits for it)."""
 
     name = ""
     options: dict = {}
     needs_rudder = False
+    needs_fellows = False
 
     def reset(self, env_mask=None) -> None:
         """Nothing to forget by default."""

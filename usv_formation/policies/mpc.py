@@ -8,9 +8,17 @@ Per follower:
 
 1. **Obstacles**: discs fitted to the clusters of the own lidar returns, each moving with the
    velocity of a constant-velocity circle fit to its returns of the last seconds
-   (:class:`~usv_formation.policies.scan_tracker.ScanTracker`); other followers are such
-   discs too (there is no follower-to-follower channel), a small one without a fit taken to
-   move with the formation (the leader's velocity).
+   (:class:`~usv_formation.policies.scan_tracker.ScanTracker`). The other followers are
+   discs of the hull radius at the positions and velocities the formation shares
+   (``fellow_eta`` / ``fellow_nu``), and their returns are left out of the tracker; without
+   shared states (senses that lack them) they are tracked discs like the rest, a small one
+   without a fit taken to move with the formation (the leader's velocity).
+   **Give way**: a fellow faster than the own hull by more than ``give_way_mps`` is left out
+   of the cost; it, the faster one, keeps clear (it sees the slower one). Without this, a
+   follower running back to its place through the parked formation had every parked hull it
+   passed evade it, each evasion a 40-50 m loop back, and those loops crossed further places
+   (traced on tuning seeds: a cascade that kept the formation from forming for the rest of
+   the episode).
 2. **Nominal law**: :func:`usv_formation.core.guidance.place_command` toward the expected
    position (eqs. 2-3, from the leader's odometry), the leader carried forward at its current
    velocity over the horizon; the heading through the PD rudder law.
@@ -27,7 +35,7 @@ Per follower:
    rest it has no rudder authority, and a crossing obstacle would find it where it waits.
 
 It senses nothing a ``follower_node`` does not: own odometry, rudder and scan, the leader's
-odometry, and its offset from the scenario.
+odometry, the fellows' shared odometry, and its offset from the scenario.
 """
 
 from __future__ import annotations
@@ -42,7 +50,7 @@ from ..core.guidance import PlaceKeeping, heading_rudder, place_command
 from ..core.params import ParameterError
 from ..core.scan_orca import place_from_leader
 from ..core.senses import FollowerSenses
-from ..core.vessel import VesselBatch
+from ..core.vessel import VesselBatch, body_to_world
 from .base import FollowerContext, FollowerPolicy
 from .registry import register_follower_policy
 from .scan_tracker import ScanTracker
@@ -67,13 +75,15 @@ class MPCFollowerPolicy(FollowerPolicy):
         "horizon_s": (10.0, float, "s; prediction horizon of every modification"),
         "safety_m": (8.0, float, "m; a predicted disc closer than this costs"),
         "hit_margin_m": (0.75, float, "m added to the hull radius for a predicted hit"),
+        "give_way_mps": (1.0, float, "m/s; a fellow this much faster than the own hull is left to keep clear"),
     }
     needs_rudder = True
+    needs_fellows = True
 
     def __init__(self, ctx: FollowerContext, n_envs: int = 1, *, horizon_s: float = 10.0, safety_m: float = 8.0,
                  hit_margin_m: float = 0.75, rollout_dt: float = 0.25, near_weight: float = 100.0,
                  place_keeping: PlaceKeeping | None = None, nominal_only: bool = False, switch_weight: float = 0.3,
-                 evade_speed: float = 2.0, **_ignored):
+                 evade_speed: float = 2.0, give_way_mps: float = 1.0, **_ignored):
         self.ctx = ctx
         self.n_envs = int(n_envs)
         self.dt = float(ctx.time_step)
@@ -85,6 +95,9 @@ class MPCFollowerPolicy(FollowerPolicy):
         self.w_near = float(near_weight)
         self.w_switch = float(switch_weight)
         self.evade_speed = float(evade_speed)
+        if not (np.isfinite(give_way_mps) and give_way_mps >= 0) and give_way_mps != np.inf:
+            raise ParameterError(f"parameter 'give_way_mps' must be >= 0 m/s (inf: never give way), got {give_way_mps!r}")
+        self.give_way = float(give_way_mps)
         self.pk = place_keeping or PlaceKeeping()
         self.steering = replace(ctx.steering, heading_gain=self.pk.heading_gain, yaw_rate_gain=self.pk.yaw_rate_gain)
         mods = [(0.0, 1.0)] if nominal_only else list(itertools.product(COURSE_OFFSETS_DEG, SPEED_FACTORS))
@@ -118,7 +131,20 @@ class MPCFollowerPolicy(FollowerPolicy):
         c = self.ctx
         chi, expected, lead_v = place_from_leader(s.leader_eta, s.leader_nu, c.offsets_d, c.offsets_theta,
                                                   c.fp.min_course_speed)
-        cen, rad, cvel, on = self.tracker.update(s.eta, s.ranges, s.range_max, formation_velocity=lead_v)
+        fellows = s.fellow_eta is not None and s.fellow_nu is not None
+        known = s.fellow_eta[..., :2] if fellows else None
+        # with the fellows known, a small cluster is no fellow: it does not move with the formation
+        cen, rad, cvel, on = self.tracker.update(s.eta, s.ranges, s.range_max,
+                                                 formation_velocity=None if fellows else lead_v, known_xy=known)
+        if fellows and s.fellow_eta.shape[2]:
+            f_vel = body_to_world(s.fellow_eta[..., 2], s.fellow_nu[..., :2])  # (E, F, G, 2)
+            own_speed = np.hypot(s.nu[..., 0], s.nu[..., 1])
+            f_speed = np.hypot(f_vel[..., 0], f_vel[..., 1])
+            heed = ~(f_speed > own_speed[..., None] + self.give_way)  # the faster fellow keeps clear
+            cen = np.concatenate([cen, s.fellow_eta[..., :2]], axis=2)
+            rad = np.concatenate([rad, np.full(heed.shape, float(c.fp.vessel_radius))], axis=2)
+            cvel = np.concatenate([cvel, f_vel], axis=2)
+            on = np.concatenate([on, heed], axis=2)
         N, H, K = E * F, self.horizon, len(self.mods)
         M = N * K
         if self._batch is None or self._batch.n_envs != M:

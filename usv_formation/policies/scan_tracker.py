@@ -19,7 +19,9 @@ fitted track if one of its returns lies within ``match_m`` of that track's predi
 else to the nearest predicted centre within ``gate``.
 
 A fellow follower's hull is a 4.85 m box that 24 beams light with one beam or none; it fits
-no circle and its tracks are short. A small cluster (span below ``small_span_m``) without
+no circle and its tracks are short. Where the formation shares the fellows' states, the
+caller passes their positions (``known_xy``) and returns within ``known_clear_m`` of one are
+left out: that thing is known. Otherwise a small cluster (span below ``small_span_m``) without
 an accepted fit is taken to move with the formation: the leader's velocity (the followers
 hold places around it), when the caller passes it. Anything else without a fit keeps its
 track's last velocity, or starts at rest. Used by the model-predictive follower
@@ -87,7 +89,9 @@ def fit_moving_disc(t, points, x0, prior_weights, noise_m: float = 0.3, iteratio
     0 = now) on the rim of a disc of radius r whose centre moves as ``c + v t``. Gauss-Newton on
     ``|p_i - (c + v t_i)| - r`` (each over ``noise_m``), with Gaussian priors pulling the
     unknowns ``x = (c_x, c_y, v_x, v_y, r)`` toward ``x0`` with ``prior_weights`` (1 / sigma).
-    Returns ``x`` and the fit's RMS residual (m)."""
+    Returns ``x``, the fit's RMS residual (m) and the velocity's covariance (2, 2) ((m/s)^2,
+    at the solution, the returns at ``noise_m``): a track lit by one beam from afar is a few
+    points near a line, which fixes its range rate but leaves its crossing speed to the prior."""
     x = np.array(x0, dtype=float)
     x0 = x.copy()
     w = np.asarray(prior_weights, dtype=float)
@@ -106,8 +110,14 @@ def fit_moving_disc(t, points, x0, prior_weights, noise_m: float = 0.3, iteratio
         x[4] = min(max(x[4], radius_bounds[0]), radius_bounds[1])
         if np.abs(step).max() < 1e-3:
             break
-    rms = float(np.sqrt(np.mean((np.hypot(p[:, 0] - x[0] - x[2] * t, p[:, 1] - x[1] - x[3] * t) - x[4]) ** 2)))
-    return x, rms
+    dx = p[:, 0] - (x[0] + x[2] * t)
+    dy = p[:, 1] - (x[1] + x[3] * t)
+    rho = np.maximum(np.hypot(dx, dy), 1e-6)
+    ux, uy = dx / rho, dy / rho
+    J = np.stack([-ux, -uy, -ux * t, -uy * t, -np.ones_like(rho)], axis=1) / noise_m
+    cov = np.linalg.pinv(J.T @ J + np.diag(w ** 2))
+    rms = float(np.sqrt(np.mean((rho - x[4]) ** 2)))
+    return x, rms, cov[2:4, 2:4]
 
 
 class ScanTracker:
@@ -122,12 +132,13 @@ class ScanTracker:
     def __init__(self, shape: tuple[int, ...], time_step: float, *, gap: float = 6.0, gate: float = 6.0,
                  match_m: float = 1.5, window_s: float = 6.0, min_scans: int = 3, rms_max: float = 0.3,
                  small_span_m: float = 5.5, max_speed: float = 5.0, min_radius: float = 1.5,
-                 max_radius: float = 10.0):
+                 max_radius: float = 10.0, max_velocity_sigma: float = 0.5):
         self.shape = tuple(shape)
         self.dt = float(time_step)
         self.gap, self.gate, self.match_m, self.max_speed = float(gap), float(gate), float(match_m), float(max_speed)
         self.window_s, self.min_scans, self.rms_max = float(window_s), int(min_scans), float(rms_max)
         self.small_span_m = float(small_span_m)
+        self.max_velocity_sigma = float(max_velocity_sigma)
         self.min_radius, self.max_radius = float(min_radius), float(max_radius)
         self.beam_step = 2 * math.pi / len(BEAM_ANGLES)
         # prior sigmas of a fit: centre 20 m, velocity 3 m/s, radius 6 m (weak: the returns decide)
@@ -162,6 +173,20 @@ class ScanTracker:
         """A fit that explains the returns (RMS residual below ``rms_max``) at a possible speed."""
         return rms < self.rms_max and math.hypot(x[2], x[3]) <= self.max_speed
 
+    def _determined(self, x, v_cov, v_prior):
+        """``x`` with its velocity kept only along the axes the returns determine (standard
+        deviation below ``max_velocity_sigma``), the prior velocity along the others; None if
+        the returns determine no axis. Traced: tracks 40-50 m off, lit by one beam, fitted to
+        velocities 2-3 m/s off in the crossing direction, the planner acting on them."""
+        lam, vec = np.linalg.eigh(v_cov)
+        good = np.sqrt(np.maximum(lam, 0.0)) < self.max_velocity_sigma
+        if not good.any():
+            return None
+        keep = vec[:, good] @ vec[:, good].T
+        x = x.copy()
+        x[2:4] = v_prior + keep @ (x[2:4] - v_prior)
+        return x
+
     def _match(self, tracks, cp, centre, t):
         best, best_s = None, np.inf
         for j, tr in enumerate(tracks):
@@ -177,12 +202,20 @@ class ScanTracker:
                 best, best_s = j, s
         return best
 
-    def update(self, eta: np.ndarray, ranges: np.ndarray, range_max: float, formation_velocity=None):
+    def update(self, eta: np.ndarray, ranges: np.ndarray, range_max: float, formation_velocity=None,
+               known_xy=None, known_clear_m: float = 3.2):
         """Discs from this scan: centres ``(E, F, C, 2)``, radii ``(E, F, C)``, velocities
         ``(E, F, C, 2)`` (map frame, m/s) and mask ``(E, F, C)``, ``C`` = the number of beams
         (at most one cluster per beam). ``formation_velocity`` (E, 2): the formation's (the
-        leader's) map velocity, for small clusters without a fit."""
+        leader's) map velocity, for small clusters without a fit. ``known_xy`` (E, F, G, 2):
+        positions of things known otherwise (the fellows' shared states); returns within
+        ``known_clear_m`` of one are not tracked (3.2 m: the 4.85 x 2.44 m hull's half-diagonal,
+        2.7 m, and the odometry's lag of a step)."""
         pts, hit = scan_points(eta, ranges, range_max)
+        if known_xy is not None and np.size(known_xy):
+            k = np.asarray(known_xy, dtype=float)
+            dk = np.hypot(pts[..., :, None, 0] - k[..., None, :, 0], pts[..., :, None, 1] - k[..., None, :, 1])
+            hit = hit & ~(dk < known_clear_m).any(axis=-1)
         B = pts.shape[-2]
         n_v = int(np.prod(pts.shape[:-2]))
         flat_p, flat_h = pts.reshape(n_v, B, 2), hit.reshape(n_v, B)
@@ -220,12 +253,13 @@ class ScanTracker:
                         x0[:2] += x0[2:4] * (t - prev["t"])
                     else:
                         x0 = np.array([centre[0], centre[1], v[0], v[1], min(radius, 6.0)])
-                    x, rms = fit_moving_disc(ts - t, ps, x0, self.prior_weights)
+                    x, rms, cov = fit_moving_disc(ts - t, ps, x0, self.prior_weights)
                     recent = ts > t - self.min_scans * self.dt + 1e-9
                     if not self._accepted(x, rms) and recent.sum() >= 3:
                         # a turning hull moves at no constant velocity over the window: its last scans only
-                        x, rms = fit_moving_disc(ts[recent] - t, ps[recent], x0, self.prior_weights)
-                    if self._accepted(x, rms):
+                        x, rms, cov = fit_moving_disc(ts[recent] - t, ps[recent], x0, self.prior_weights)
+                    x = self._determined(x, cov, x0[2:4]) if self._accepted(x, rms) else None
+                    if x is not None:
                         fit, v = x, x[2:4].copy()
                         self.fitted[i, c] = True
                 if fit is None and formation_v is not None and span < self.small_span_m:

@@ -10,11 +10,14 @@ engine hands it (:mod:`usv_formation.core.senses`)::
                 leader/odom        (nav_msgs/Odometry)      the virtual leader's state, broadcast
                 follower_<i>/joint_states (sensor_msgs/JointState) own actual rudder angle;
                                                              for the policies that observe it
+                follower_<j>/odom, j != i (nav_msgs/Odometry) the other followers' shared
+                                                             states; for the policies that use
+                                                             them (``needs_fellows``: ``mpc``)
     publishes   follower_<i>/cmd   (sensor_msgs/JointState) [rudder, surge], stamped with the
                                                              stamp of the observation it answers
 
-An observation is the three messages (four with ``joint_states``) with the same
-``header.stamp``, gathered in whatever order DDS delivers them; it is answered once (a
+An observation is the three messages (four with ``joint_states``, and the fellows'
+odometry where the policy uses it) with the same ``header.stamp``, gathered in whatever order DDS delivers them; it is answered once (a
 repeated one gets the same command again). The experiment's episode counter is not a sense:
 it comes from the sim's ``sim/episode`` announcements (``episode_topic``; latched, one per
 episode, acknowledged by this node before the episode's first observation is sent), and the
@@ -138,8 +141,16 @@ class FollowerNode(Node):
                                 "the sim's episode announcements (JSON: episode, stamp_ns); empty: not used")
         status_topic = declare(self, "status_topic", "", str,
                                "a per-step JSON status (episode number, stamp_ns) to join by stamp; empty: not used")
+        # the formation's shared states: the other followers' odometry (the scenario says how many)
+        self.fellow_ids = []
+        if getattr(self.policy, "needs_fellows", False):
+            if sc is None:
+                raise ParameterError(f"parameter 'scenario' is needed for policy {policy_name!r}: it uses the "
+                                     "other followers' odometry, and the scenario says how many followers there are")
+            self.fellow_ids = [j for j in range(1, sc.n_followers + 1) if j != fid]
         self.matcher = ObservationMatcher(["odom", "scan", "leader"]
-                                          + (["joint_states"] if self.policy.needs_rudder else []))
+                                          + (["joint_states"] if self.policy.needs_rudder else [])
+                                          + [f"fellow_{j}" for j in self.fellow_ids])
         self.episodes = EpisodeTracker()
         self.announced = EpisodeAnnouncements()
         self._received: dict[str, int] = {}  # messages per source
@@ -156,6 +167,9 @@ class FollowerNode(Node):
         self.create_subscription(Odometry, "leader/odom", lambda m: self._on_obs("leader", m), OBS_QOS)
         if self.policy.needs_rudder:
             self.create_subscription(JointState, f"{v}/joint_states", lambda m: self._on_obs("joint_states", m),
+                                     OBS_QOS)
+        for j in self.fellow_ids:
+            self.create_subscription(Odometry, f"follower_{j}/odom", lambda m, j=j: self._on_obs(f"fellow_{j}", m),
                                      OBS_QOS)
         self.get_logger().info(
             f"follower_node {v}: policy {policy_name!r}, offset d = {offset[0]:.2f} m, "
@@ -194,8 +208,9 @@ class FollowerNode(Node):
             self.policy.reset()
             self.get_logger().info(f"new episode ({why}): policy reset")
         try:
+            fellows = [msgs[f"fellow_{j}"] for j in self.fellow_ids] if self.fellow_ids else None
             self.last_senses = senses = follower_senses_from_msgs(odom, msgs["scan"], msgs["leader"],
-                                                                  msgs.get("joint_states"))
+                                                                  msgs.get("joint_states"), fellows)
             rudder, speed = (float(x) for x in self.policy.act(senses)[0, 0])
         except ValueError as exc:  # unanswered: the sim counts a miss and applies its fallback
             self.get_logger().warning(f"observation at t = {t:.3f} s not answered: {exc}", throttle_duration_sec=2.0)

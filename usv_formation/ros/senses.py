@@ -3,7 +3,7 @@
 The values are those of :mod:`usv_formation.core.senses` (the contract, and the engine's side):
 own ``Odometry`` (pose, yaw from the quaternion, body twist), own ``LaserScan`` (float32
 ranges), the actual rudder angle of own ``joint_states``, and the goal (leader) or the
-leader's ``Odometry`` (followers). A scan whose layout differs from the contract's (24 beams
+leader's ``Odometry`` and, for a policy that uses them, the other followers' (followers). A scan whose layout differs from the contract's (24 beams
 from the bow, counter-clockwise, every 15 deg) is refused with :class:`ValueError`: the
 policies' features assume it.
 """
@@ -48,10 +48,17 @@ def leader_senses_from_msgs(odom, scan, goal_xy, joint_states) -> LeaderSenses:
                         np.array([_rudder(joint_states)]), scan_ranges(scan)[None], goal, float(scan.range_max))
 
 
-def follower_senses_from_msgs(odom, scan, leader_odom, joint_states) -> FollowerSenses:
-    """One follower's senses (``E = F = 1``) from its ``odom``, ``scan``, ``joint_states`` and ``leader/odom``."""
+def follower_senses_from_msgs(odom, scan, leader_odom, joint_states, fellow_odoms=None) -> FollowerSenses:
+    """One follower's senses (``E = F = 1``) from its ``odom``, ``scan``, ``joint_states`` and
+    ``leader/odom``; ``fellow_odoms``: the other followers' ``follower_<j>/odom``, in index order
+    (the formation's shared states; None: not subscribed)."""
     eta, nu = convert.odom_to_state(odom)
     l_eta, l_nu = convert.odom_to_state(leader_odom)
+    f_eta = f_nu = None
+    if fellow_odoms is not None:
+        states = [convert.odom_to_state(m) for m in fellow_odoms]
+        f_eta = np.array([e for e, _ in states], dtype=float).reshape(1, 1, len(states), 3)
+        f_nu = np.array([n for _, n in states], dtype=float).reshape(1, 1, len(states), 3)
     return FollowerSenses(np.array([convert.seconds_from_stamp(odom.header.stamp)]), eta[None, None], nu[None, None],
                           np.array([[_rudder(joint_states)]]), scan_ranges(scan)[None, None], l_eta[None],
-                          l_nu[None], float(scan.range_max))
+                          l_nu[None], float(scan.range_max), fellow_eta=f_eta, fellow_nu=f_nu)
