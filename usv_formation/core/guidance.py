@@ -224,11 +224,11 @@ class PlaceKeeping:
     brake_decel: float = 0.6        # m/s^2; the speed profile that stops the hull at the place
     creep_speed: float = 0.3        # m/s; least speed towards a fixed place not yet reached
     park_m: float = 0.6             # m; this close to a fixed place: stop
-    overshoot_m: float = 0.8        # m; a fixed place behind and this close: stop (no loop)
+    overshoot_m: float = 0.7        # m; a fixed place behind and this close: stop (no loop)
     steady_m: float = 1.5           # m; the last metres to a fixed place: hold the heading (at
                                     # creeping speed the rudder only swings the bow about)
     hold_m: float = 1.6             # m; a hull already stopped this close to a fixed place it cannot
-    still_speed: float = 0.2        # creep to stays stopped (m/s: "stopped"): the place drifts a few
+    still_speed: float = 0.5        # creep to stays stopped (m/s: "stopped"): the place drifts a few
                                     # cm as the leader's heading settles, and leaving would mean a
                                     # 40-50 m loop; d_e^2 (2 m) is the tolerance of a formed place
 
