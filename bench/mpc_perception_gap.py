@@ -6,8 +6,9 @@ the true obstacle and fellow-follower states.
 
 The second and third runs are diagnostics, not policies: they hand the planner what no node
 could have (the true velocity of the nearest true thing to each tracked disc; the world's
-circles and the other followers' true positions and velocities), so that the failure table
-separates what the tracker's positions, its velocities, and the planner and the task cost.
+circles at their true positions and velocities), so that the failure table separates what the
+tracker's positions, its velocities, and the planner and the task cost. The other followers
+come from their shared states in every run, as in the policy.
 """
 
 from __future__ import annotations
@@ -30,7 +31,9 @@ from usv_formation.policies import mpc  # noqa: E402
 
 class TrueDiscs:
     """Stands in for ScanTracker: every circle and every other follower's hull (radius 2.4 m)
-    at its true position and velocity, for every follower of the world it is bound to."""
+    at its true position and velocity, for every follower of the world it is bound to
+    (:meth:`update`; the planner, which has the fellows from their shared states, gets the
+    circles only)."""
 
     world = None
 
@@ -40,7 +43,14 @@ class TrueDiscs:
     def reset(self, env_mask=None):
         pass
 
-    def update(self, eta, ranges, range_max, formation_velocity=None):
+    def update(self, eta, ranges, range_max, formation_velocity=None, known_xy=None, **_):
+        cen, rad, vel, on = self.everything(eta)
+        if known_xy is not None:  # the planner knows the fellows from their shared states
+            C = TrueDiscs.world.n_circles
+            return cen[:, :, :C], rad[:, :, :C], vel[:, :, :C], on[:, :, :C]
+        return cen, rad, vel, on
+
+    def everything(self, eta):
         w = TrueDiscs.world
         E, F = eta.shape[:2]
         C = w.n_circles
@@ -65,7 +75,7 @@ def nearest_true_thing(world, eta, centres):
     ``world``) whose surface is nearest each, as its index (circles first, then followers), the
     distance to its surface (m) and its true velocity (E, F, C, 2)."""
     TrueDiscs.world = world
-    tc, tr, tv, ton = TrueDiscs().update(eta, None, None)
+    tc, tr, tv, ton = TrueDiscs().everything(eta)
     d = np.hypot(centres[:, :, :, None, 0] - tc[:, :, None, :, 0], centres[:, :, :, None, 1] - tc[:, :, None, :, 1]) \
         - tr[:, :, None, :]
     d = np.where(ton[:, :, None, :], d, np.inf)
@@ -79,8 +89,8 @@ class TrueVelocities(mpc.ScanTracker):
 
     world = None
 
-    def update(self, eta, ranges, range_max, formation_velocity=None):
-        cen, rad, vel, on = super().update(eta, ranges, range_max, formation_velocity)
+    def update(self, eta, ranges, range_max, formation_velocity=None, **kwargs):
+        cen, rad, vel, on = super().update(eta, ranges, range_max, formation_velocity, **kwargs)
         true_v = nearest_true_thing(TrueVelocities.world, eta, cen)[2]
         return cen, rad, np.where(on[..., None], true_v, vel), on
 

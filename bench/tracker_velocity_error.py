@@ -9,6 +9,11 @@ to the true thing (circle or fellow follower) whose surface is nearest its centr
 3 m. Reported: the velocity error (m/s, median and 90th percentile), split into circles and
 hulls, and by whether the disc's velocity came from an accepted constant-velocity fit. The
 true states are used for scoring only.
+
+By default the tracker is fed as the planner feeds it: the fellows' shared positions leave
+their returns out (so no hull is scored) and no formation velocity is given.
+``--no-shared-fellows`` feeds it as a follower without shared states would be (the fellows'
+hulls tracked from scans, a small cluster without a fit taken to move with the leader).
 """
 
 from __future__ import annotations
@@ -49,6 +54,8 @@ def main(argv=None) -> int:
     ap.add_argument("--followers", type=int, default=6)
     ap.add_argument("--near", type=float, default=30.0, help="m; discs farther from the follower are not scored")
     ap.add_argument("--warmup", type=int, default=20, help="steps not scored at the start")
+    ap.add_argument("--no-shared-fellows", action="store_true",
+                    help="track the fellows' hulls from scans (no shared states), as before they were shared")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     n = a.episodes
@@ -65,7 +72,10 @@ def main(argv=None) -> int:
         s = follower_senses(task.world)
         _, _, lead_v = place_from_leader(s.leader_eta, s.leader_nu, ctx.offsets_d, ctx.offsets_theta,
                                          ctx.fp.min_course_speed)
-        cen, rad, vel, on = tracker.update(s.eta, s.ranges, s.range_max, formation_velocity=lead_v)
+        if a.no_shared_fellows:
+            cen, rad, vel, on = tracker.update(s.eta, s.ranges, s.range_max, formation_velocity=lead_v)
+        else:
+            cen, rad, vel, on = tracker.update(s.eta, s.ranges, s.range_max, known_xy=s.fellow_eta[..., :2])
         j, surface, true_v = nearest_true_thing(task.world, s.eta, cen)
         dist = np.hypot(cen[..., 0] - s.eta[..., None, 0], cen[..., 1] - s.eta[..., None, 1])
         scored = on & (surface < 3.0) & (dist < a.near)
