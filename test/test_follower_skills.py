@@ -171,3 +171,40 @@ def test_mpc_going_back_to_the_nominal_law_costs_no_switching():
     assert np.all(plan["cost"].argmin(axis=-1) == pol.nominal)
     assert np.all(plan["cost"][:, pol.nominal] == 0.0)
     assert F == s.shape[1]
+
+
+def test_a_stopped_hull_near_its_place_stays_put_instead_of_looping():
+    """Stopped 1.2 m beside its fixed place (inside the turning circle): the law keeps it
+    stopped (a loop would take it 40-50 m away for half a minute); under way at 2 m/s at the
+    same spot, or stopped 3 m off, it goes round (straight on first)."""
+    eta = np.array([[0.0, 0.0, 0.0]] * 3)
+    place = np.array([[0.0, 1.2], [0.0, 1.2], [0.0, 3.0]])
+    nu = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    psi_d, v = place_command(eta, nu, place, np.zeros(3), np.zeros((3, 2)), STEER, PK)
+    assert v[0] == 0.0
+    # on the braking profile of the distance, sqrt(2 x 0.6 x (d - 0.3)): 1.04 and 1.80 m/s
+    np.testing.assert_allclose(v[1:], np.sqrt(2 * PK.brake_decel * (np.array([1.2, 3.0]) - PK.park_m / 2)))
+    np.testing.assert_allclose(psi_d, 0.0)  # heading held while it clears the circle
+
+
+def test_mpc_leaves_a_faster_fellow_to_keep_clear():
+    """A parked follower and a fellow 8 m ahead coming straight at it at 3 m/s (shared states): the
+    parked one leaves it out of its cost (the faster one gives way); the same fellow drifting
+    at 0.5 m/s is heeded, and the parked one moves."""
+    from usv_formation.core.senses import FollowerSenses
+    from usv_formation.policies import FOLLOWER_POLICIES, FollowerContext
+
+    w = World(load_scenario("random_arena", {"n_dynamic_obstacles": 1}), 1, with_followers=True, seed=3)
+    ctx = FollowerContext.from_world(w).only((20.0, math.pi / 2))  # the place 20 m to port of the leader
+    costs = {}
+    for speed in (3.0, 0.5):
+        pol = FOLLOWER_POLICIES.get("mpc")(ctx, 1)
+        own = np.array([[[0.0, 20.0, 0.0]]])  # on its place, stopped, heading east like the leader
+        fellow = np.array([[[[8.0, 20.0, math.pi]]]])  # 8 m ahead, heading west at it
+        s = FollowerSenses(np.zeros(1), own, np.zeros((1, 1, 3)), np.zeros((1, 1)), np.full((1, 1, 24), 60.0),
+                           np.zeros((1, 3)), np.zeros((1, 3)), fellow_eta=fellow,
+                           fellow_nu=np.array([[[[speed, 0.0, 0.0]]]]))
+        plan = pol.plan(s)
+        costs[speed] = plan["collision"][0, pol.nominal]
+    assert costs[3.0] == 0.0
+    assert costs[0.5] > 1e3  # predicted to hit it where it waits

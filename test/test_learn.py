@@ -253,3 +253,34 @@ def test_cli_refuses_bad_training_and_evaluation_input(capsys):
     assert "n_followers must be >= 2" in capsys.readouterr().err
     assert main(["evaluate", "--policy", "mha_mappo", "--followers", "5", "--obstacles", "1", "--episodes", "2"]) == 2
     assert "mha_mappo_5_followers.pt does not exist" in capsys.readouterr().err
+
+
+def test_a_still_leader_runs_across_a_thing_closing_on_it():
+    """The shipped G-PPO leader holding at its goal: a return 15 m dead ahead that closes at
+    1 m/s makes it run across that line at hold_evade_speed (to starboard: the smaller turn
+    for a thing at 0 deg), for EVADE_RUN_S; a return that keeps its range does not."""
+    from usv_formation.core.senses import LeaderSenses
+    from usv_formation.core.vessel import VesselParams
+    from usv_formation.core.world import FormationParams
+    from usv_formation.policies import LeaderContext
+    from usv_formation.policies.leaders import EVADE_RUN_S
+
+    vp, fp = VesselParams.from_file(), FormationParams.from_file()
+    pol = GPPOPolicy(LeaderContext(fp, vp, 0.5), 2, cruise_speed=4.0, goal_radius=10.0)
+
+    def senses(k, ahead):
+        ranges = np.full((2, 24), 60.0)
+        ranges[:, 0] = ahead
+        return LeaderSenses(np.full(2, 0.5 * k), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2), ranges,
+                            np.array([[3.0, 0.0], [3.0, 0.0]]))  # within the goal radius: holding
+
+    cmds = []
+    for k in range(4 + int(EVADE_RUN_S / 0.5)):
+        closing = 15.0 - 0.5 * k  # env 0: closing at 1 m/s; env 1: standing off at 15 m
+        cmds.append(pol.act(senses(k, np.array([closing, 15.0]))))
+    cmds = np.array(cmds)
+    assert np.all(cmds[:, 1] == [0.0, 0.0])  # env 1 holds: rudder amidships, speed 0
+    assert cmds[0, 0, 1] == 0.0  # first scan: no range rate yet
+    run = cmds[1:1 + int(EVADE_RUN_S / 0.5), 0]
+    assert np.all(run[:, 1] == pol.hold_evade_speed)
+    assert np.all(run[:, 0] < 0)  # to starboard, towards -90 deg

@@ -543,6 +543,78 @@ def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):
     assert w.vessels.rudder[0, 0] != 0.0 and len({cv.ns_from_stamp(m.header.stamp) for m in box}) == len(orders)
 
 
+def test_mpc_follower_node_waits_for_the_fellows_shared_states(processes, probe):
+    """``follower_node policy:=mpc`` (a policy with ``needs_fellows``) joins the other followers'
+    odometry by stamp: an observation without them is not answered, one with them is, with the
+    command the same policy gives in-process on the same messages (the fellows among them)."""
+    from nav_msgs.msg import Odometry
+    from rclpy.duration import Duration
+    from sensor_msgs.msg import JointState, LaserScan
+
+    from usv_formation.ros.node_common import CMD_QOS, OBS_QOS
+
+    proc = processes.start("mpc", "usv_formation.ros.follower_node",
+                           *_args(policy="mpc", scenario="triangle_static", follower_id=1))
+    pubs = {"odom": probe.create_publisher(Odometry, "follower_1/odom", OBS_QOS),
+            "scan": probe.create_publisher(LaserScan, "follower_1/scan", OBS_QOS),
+            "joint_states": probe.create_publisher(JointState, "follower_1/joint_states", OBS_QOS),
+            "leader": probe.create_publisher(Odometry, "leader/odom", OBS_QOS),
+            "fellow_2": probe.create_publisher(Odometry, "follower_2/odom", OBS_QOS),
+            "fellow_3": probe.create_publisher(Odometry, "follower_3/odom", OBS_QOS)}
+    box = []
+    probe.create_subscription(JointState, "follower_1/cmd", box.append, CMD_QOS)
+
+    def matched():
+        assert proc.poll() is None, processes.log("mpc")
+        return all(p.get_subscription_count() > 0 for p in pubs.values()) and probe.count_publishers("/follower_1/cmd") > 0
+
+    wait_for(matched, 120.0, what="follower_node policy:=mpc to subscribe to its own and its fellows' topics")
+    w = World(load_scenario("triangle_static"), 1, seed=0)
+    sc = w.scenario
+    ctx = FollowerContext.from_world(w).only((sc.offsets_d[0], sc.offsets_theta[0]))
+    ref = make_follower_policy("mpc", ctx)
+    assert ref.needs_fellows
+
+    def observation(k):
+        st = cv.stamp_from_ns(k * 500_000_000)
+        eta, nu = w.vessels.eta[0], w.vessels.nu[0]
+        return {"odom": cv.odom_msg(st, "follower_1", eta[1], nu[1]),
+                "scan": cv.scan_msg(st, "follower_1", w.obs["follower_scan"][0, 0]),
+                "joint_states": cv.joint_state_msg(st, "follower_1", w.vessels.rudder[0, 1]),
+                "leader": cv.odom_msg(st, "leader", eta[0], nu[0]),
+                "fellow_2": cv.odom_msg(st, "follower_2", eta[2], nu[2]),
+                "fellow_3": cv.odom_msg(st, "follower_3", eta[3], nu[3])}
+
+    def publish(msgs, names):
+        for name in names:
+            pubs[name].publish(msgs[name])
+            assert pubs[name].wait_for_all_acked(Duration(seconds=10.0)), f"{name}: not acknowledged"
+
+    def senses(msgs):
+        return follower_senses_from_msgs(msgs["odom"], msgs["scan"], msgs["leader"], msgs["joint_states"],
+                                         [msgs["fellow_2"], msgs["fellow_3"]])
+
+    def answers(k):
+        return [m for m in box if cv.ns_from_stamp(m.header.stamp) == k * 500_000_000]
+
+    # the handshake on a complete observation; then step 2 without follower_3's odometry and a
+    # complete step 3: the node's answers come from one writer, in order, so once step 3's is
+    # in, an answer to step 2 would have been too
+    first = observation(1)
+    got = first_answer(lambda: publish(first, list(pubs)), lambda: answers(1), what="follower_1/cmd of step 1")
+    want = ref.act(senses(first))[0, 0]
+    assert cv.parse_cmd(got[0]) == (pytest.approx(want[0], abs=1e-6), pytest.approx(want[1], abs=1e-6))
+    publish(observation(2), ["odom", "scan", "joint_states", "leader", "fellow_2"])
+    full = observation(3)
+    publish(full, list(pubs))
+    got = wait_for(lambda: answers(3), 10.0, what="follower_1/cmd of step 3")
+    assert not answers(2), "answered an observation without the fellows' states"
+    s = senses(full)
+    assert s.fellow_eta.shape == (1, 1, 2, 3)
+    want = ref.act(s)[0, 0]
+    assert cv.parse_cmd(got[0]) == (pytest.approx(want[0], abs=1e-6), pytest.approx(want[1], abs=1e-6))
+
+
 @pytest.mark.parametrize("module, policy", [("usv_formation.ros.leader_node", "gppo"),
                                             ("usv_formation.ros.follower_node", "mha_mappo"),
                                             ("usv_formation.ros.follower_node", "mappo")])

@@ -85,3 +85,32 @@ def test_reset_forgets_the_tracks_of_that_environment_only():
     _, _, vel, on = t.update(eta, ranges, 60.0)
     assert np.allclose(vel[0, 0, 0], 0.0)  # forgotten: first sight again
     assert vel[1, 0, 0, 0] < -0.1  # kept: closing
+
+
+def test_returns_near_a_known_thing_are_not_tracked():
+    """A fellow whose position the formation shares (``known_xy``) is known: its returns make
+    no disc, while a circle beside it does."""
+    t = ScanTracker((1, 1), 0.5)
+    eta = np.zeros((1, 1, 3))
+    circles = np.array([[[20.0, 0.0, 2.0], [0.0, 25.0, 3.0]]])  # ahead, and to port
+    ranges = _scan(eta, circles)
+    _, _, _, on = t.update(eta, ranges, 60.0)
+    assert on[0, 0].sum() == 2
+    t2 = ScanTracker((1, 1), 0.5)
+    cen, _, _, on = t2.update(eta, ranges, 60.0, known_xy=np.array([[[[20.5, 0.0]]]]))
+    assert on[0, 0].sum() == 1
+    np.testing.assert_allclose(cen[0, 0, np.flatnonzero(on[0, 0])[0]], [0.0, 25.0], atol=1.5)
+
+
+def test_a_crossing_speed_the_returns_do_not_fix_is_left_to_the_prior():
+    """A circle far off, lit by one beam while it slides along it (its range falls at 1.5 m/s;
+    nothing crosses): the range rate is kept and no crossing speed is invented."""
+    t = ScanTracker((1, 1), 0.5)
+    eta = np.zeros((1, 1, 3))
+    c0, v = np.array([55.0, 0.0]), np.array([-1.5, 0.0])
+    for k in range(12):
+        circ = np.array([[[*(c0 + v * 0.5 * k), 3.0]]])
+        cen, rad, vel, on = t.update(eta, _scan(eta, circ), 60.0)
+    est = vel[0, 0, np.flatnonzero(on[0, 0])[0]]
+    assert abs(est[1]) < 0.3, est  # across the beam: nothing seen, nothing invented
+    assert abs(est[0] - v[0]) < 0.3, est

@@ -31,6 +31,14 @@ angle (``needs_rudder``). Driving the virtual leader (the default configuration)
   and would otherwise circle it, dragging the formation around; a leader braking from 4 m/s
   to 0 at the goal, or from its 1.3 m/s at the goal radius to 0 at once, makes the followers
   overshoot their places (a fixed place overshot is a loop of the turning circle to regain);
+  while it holds, or whenever it is still (the network stops short of the goal at times), a
+  lidar return within ``hold_evade_m`` (20 m) whose range shrinks by more than ``CLOSING_MPS``
+  (a thing closing on it: the leader is still, so a range rate is the thing's own motion)
+  makes it run across the nearest such return's line of approach at
+  ``hold_evade_speed`` (3 m/s), and ramp down again once nothing closes. Holding still, it was
+  run down in 6 % (5 obstacles) and 13 % (10) of the formation episodes on fresh seeds, the
+  first cause of failure the followers could do nothing about; the formation succeeds
+  wherever it forms once the leader has reached its goal;
 - a scenario with a waypoint path ending at the sensed goal (Panama) is followed by pure
   pursuit: the goal the network observes is the path point ``route_lookahead`` metres ahead
   (:mod:`usv_formation.core.route`); slowing down and the hold refer to the true goal.
@@ -48,18 +56,23 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.guidance import LOSGuidance
+from ..core.guidance import LOSGuidance, heading_rudder, wrap_angle
 from ..core.gym_env import unit_to_command
 from ..core.observations import LEADER_OBS, leader_features
 from ..core.params import ParameterError
 from ..core.route import RouteTracker, scenario_route
-from ..core.senses import LeaderSenses
+from ..core.senses import BEAM_ANGLES, LeaderSenses
 from .apf import APFPolicy, goal_defaults
 from .base import LeaderContext, LeaderPolicy
 from .dwa import DWAPolicy
 from .registry import register_leader_policy
 
-__all__ = ["LOSPolicy", "APFPolicy", "DWAPolicy", "LearnedLeaderPolicy", "GPPOPolicy", "SACPolicy", "DDPGPolicy"]
+__all__ = ["LOSPolicy", "APFPolicy", "DWAPolicy", "LearnedLeaderPolicy", "GPPOPolicy", "SACPolicy", "DDPGPolicy",
+           "CLOSING_MPS"]
+
+CLOSING_MPS = 0.2  # m/s; a return whose range shrinks faster than this is a thing closing on a still leader
+STILL_MPS = 0.5  # m/s; a leader slower than this is still (its range rates are the things' own motion)
+EVADE_RUN_S = 6.0  # s; a run from a closing thing lasts this long (18 m at 3 m/s: clear of a 5 m disc)
 
 
 def _learned_options(what: str, model_file: str) -> dict:
@@ -69,7 +82,10 @@ def _learned_options(what: str, model_file: str) -> dict:
             "speed_limit": (math.nan, float, "m/s; the policy's speed range is scaled to [0, speed_limit] "
                                              "(default cruise_speed)"),
             "hold_decel": (0.3, float, "m/s^2; at the goal the speed ramps down from its arrival value at this "
-                                        "rate (inf: stop at once)")}
+                                        "rate (inf: stop at once)"),
+            "hold_evade_m": (20.0, float, "m; while holding at the goal, a return this close and closing makes the "
+                                          "leader run from it (0: never)"),
+            "hold_evade_speed": (3.0, float, "m/s; the speed of that run")}
 
 
 def _mask(env_mask):
@@ -116,7 +132,8 @@ class LearnedLeaderPolicy(LeaderPolicy):
     def __init__(self, ctx: LeaderContext, n_envs: int = 1, *, model: str | Path | None = None,
                  speed_limit: float = math.nan, cruise_speed: float = math.nan, goal_radius: float = math.nan,
                  slow_down_distance: float = 30.0, route_lookahead: float = 150.0, hold: bool = True,
-                 route: bool = True, hold_decel: float = 0.3, **_ignored):
+                 route: bool = True, hold_decel: float = 0.3, hold_evade_m: float = 20.0,
+                 hold_evade_speed: float = 3.0, **_ignored):
         from .checkpoints import shipped_model  # noqa: PLC0415 - torch only when used
 
         vp = ctx.vp
@@ -138,8 +155,19 @@ class LearnedLeaderPolicy(LeaderPolicy):
         self.hold_decel = float(hold_decel)
         if not (self.hold_decel > 0):  # inf: stop at once
             raise ParameterError(f"parameter 'hold_decel' must be a number > 0 m/s^2 (inf: stop at once), got {hold_decel}")
+        self.hold_evade_m = float(hold_evade_m)
+        if not (math.isfinite(self.hold_evade_m) and self.hold_evade_m >= 0):
+            raise ParameterError(f"parameter 'hold_evade_m' must be a number >= 0 m (0: never), got {hold_evade_m}")
+        self.hold_evade_speed = float(hold_evade_speed)
+        if not (math.isfinite(self.hold_evade_speed) and 0 < self.hold_evade_speed <= float(vp.action_speed_max)):
+            raise ParameterError(f"parameter 'hold_evade_speed' must be in (0, {vp.action_speed_max}] m/s, "
+                                 f"got {hold_evade_speed}")
+        self.steering = ctx.steering
         self.time_step = float(ctx.time_step)
         self.n = int(n_envs)
+        self.prev_ranges = np.full((self.n, len(BEAM_ANGLES)), np.nan)  # the last scan, for range rates
+        self.run_left = np.zeros(self.n, dtype=np.int64)  # steps left of a run from a closing thing
+        self.run_heading = np.zeros(self.n)  # rad, that run's heading
         try:
             self.net = self._load_net(path, self.n)
         except Exception as exc:  # a wrong or corrupt checkpoint
@@ -176,6 +204,8 @@ class LearnedLeaderPolicy(LeaderPolicy):
         self.arrived[m] = False
         self.hold_speed[m] = 0.0
         self.steps[m] = 0
+        self.prev_ranges[m] = np.nan
+        self.run_left[m] = 0
         if self.route is not None:
             self.route.reset(env_mask)
 
@@ -222,9 +252,41 @@ class LearnedLeaderPolicy(LeaderPolicy):
             self.arrived |= new
             cmd[self.arrived, 0] = 0.0
             cmd[self.arrived, 1] = self.hold_speed[self.arrived]
+            if self.hold_evade_m > 0:
+                self._evade_when_still(senses, cmd)
+        self.prev_ranges = np.array(senses.ranges, dtype=float, copy=True)
         if self.speed_limit == 0.0:  # told to keep still
             cmd[:] = 0.0
         return cmd
+
+    def _evade_when_still(self, senses: LeaderSenses, cmd: np.ndarray) -> None:
+        """A leader holding at its goal, or still (below ``STILL_MPS``) short of it, runs from the
+        nearest return within ``hold_evade_m`` that closes on it (module docstring); ``cmd`` is
+        changed in place. A run holds its heading for ``EVADE_RUN_S``, and the threat is looked
+        for again only after it: under way the range rates are no longer the things' own, and a
+        run handed back to the network at once was stopped again by it (traced: stop, run,
+        stop, until hit). The run starts the hold's ramp anew."""
+        r = np.asarray(senses.ranges, dtype=float)
+        closing = (self.prev_ranges - r) / self.time_step > CLOSING_MPS  # NaN (first scan): False
+        still = self.arrived | (senses.nu[:, 0] < STILL_MPS)
+        threat = closing & (r < self.hold_evade_m) & (still & (self.run_left == 0))[:, None]
+        start = threat.any(axis=1)
+        if start.any():
+            k = np.argmin(np.where(threat, r, np.inf), axis=1)
+            # across the thing's line of approach, to the side that needs the smaller turn: a
+            # hull turning on a 20 m circle takes ~20 s to turn its back on it, more than it has
+            b = wrap_angle(BEAM_ANGLES[k])
+            across = np.where(b >= 0, b - math.pi / 2, b + math.pi / 2)
+            self.run_heading[start] = (senses.eta[:, 2] + across)[start]
+            self.run_left[start] = int(round(EVADE_RUN_S / self.time_step))
+        run = self.run_left > 0
+        if not run.any():
+            return
+        rudder, _ = heading_rudder(senses.eta[:, 2], senses.nu[:, 2], self.run_heading, self.steering)
+        cmd[run, 0] = rudder[run]
+        cmd[run, 1] = self.hold_evade_speed
+        self.hold_speed[run] = self.hold_evade_speed
+        self.run_left[run] -= 1
 
 
 @register_leader_policy("gppo")
