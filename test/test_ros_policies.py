@@ -464,6 +464,28 @@ def test_gppo_leader_and_mha_mappo_followers_over_ros(processes, tmp_path, follo
         assert gap > 1e-5, "the memory carried into episode 2 made no difference: the reset check proves nothing"
 
 
+def _node_and_probe(processes, probe, label, module, args, topics, cmd_topic):
+    """Start a policy node and connect the probe to it: one publisher per ``topics`` entry
+    (``{name: (type, topic, qos)}``), a subscription that keeps every message on ``cmd_topic``;
+    returns ``(process, publishers, received)`` once the node's readers and its command writer
+    are seen."""
+    from sensor_msgs.msg import JointState
+
+    from usv_formation.ros.node_common import CMD_QOS
+
+    proc = processes.start(label, module, *args)
+    pubs = {name: probe.create_publisher(kind, topic, qos) for name, (kind, topic, qos) in topics.items()}
+    box = []
+    probe.create_subscription(JointState, cmd_topic, box.append, CMD_QOS)
+
+    def matched():
+        assert proc.poll() is None, processes.log(label)
+        return all(p.get_subscription_count() > 0 for p in pubs.values()) and probe.count_publishers("/" + cmd_topic) > 0
+
+    wait_for(matched, 120.0, what=f"{module} ({label}) to discover the probe")
+    return proc, pubs, box
+
+
 def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):
     """Odometry, scan, joint state, goal and status of one stamp arrive in any order (DDS orders
     per topic only): the node answers when the last of them is in, once, with what the policy
@@ -473,23 +495,14 @@ def test_gppo_leader_node_joins_its_topics_in_any_order(processes, probe):
     from sensor_msgs.msg import JointState, LaserScan
     from std_msgs.msg import String
 
-    from usv_formation.ros.node_common import CMD_QOS, LATCHED_QOS, OBS_QOS
+    from usv_formation.ros.node_common import LATCHED_QOS, OBS_QOS
 
-    proc = processes.start("leader", "usv_formation.ros.leader_node", *_args(policy="gppo", scenario="triangle_static",
-                                                                             status_topic="sim/status"))
-    pubs = {"odom": probe.create_publisher(Odometry, "leader/odom", OBS_QOS),
-            "scan": probe.create_publisher(LaserScan, "leader/scan", OBS_QOS),
-            "joint_states": probe.create_publisher(JointState, "leader/joint_states", OBS_QOS),
-            "goal": probe.create_publisher(PoseStamped, "leader/goal", LATCHED_QOS),
-            "status": probe.create_publisher(String, "sim/status", LATCHED_QOS)}
-    box = []
-    probe.create_subscription(JointState, "leader/cmd", box.append, CMD_QOS)
-
-    def matched():
-        assert proc.poll() is None, processes.log("leader")
-        return all(p.get_subscription_count() > 0 for p in pubs.values()) and probe.count_publishers("/leader/cmd") > 0
-
-    wait_for(matched, 120.0, what="leader_node policy:=gppo to discover the probe")
+    _, pubs, box = _node_and_probe(
+        processes, probe, "leader", "usv_formation.ros.leader_node",
+        _args(policy="gppo", scenario="triangle_static", status_topic="sim/status"),
+        {"odom": (Odometry, "leader/odom", OBS_QOS), "scan": (LaserScan, "leader/scan", OBS_QOS),
+         "joint_states": (JointState, "leader/joint_states", OBS_QOS), "goal": (PoseStamped, "leader/goal", LATCHED_QOS),
+         "status": (String, "sim/status", LATCHED_QOS)}, "leader/cmd")
     w = World(load_scenario("triangle_static"), 1, seed=0)
     ref = make_leader_policy("gppo", LEADER_CTX, cruise_speed=4.0, goal_radius=5.0)
     orders = [["joint_states", "goal", "status", "scan", "odom"], ["odom", "status", "scan", "goal", "joint_states"],
@@ -551,24 +564,15 @@ def test_mpc_follower_node_waits_for_the_fellows_shared_states(processes, probe)
     from rclpy.duration import Duration
     from sensor_msgs.msg import JointState, LaserScan
 
-    from usv_formation.ros.node_common import CMD_QOS, OBS_QOS
+    from usv_formation.ros.node_common import OBS_QOS
 
-    proc = processes.start("mpc", "usv_formation.ros.follower_node",
-                           *_args(policy="mpc", scenario="triangle_static", follower_id=1))
-    pubs = {"odom": probe.create_publisher(Odometry, "follower_1/odom", OBS_QOS),
-            "scan": probe.create_publisher(LaserScan, "follower_1/scan", OBS_QOS),
-            "joint_states": probe.create_publisher(JointState, "follower_1/joint_states", OBS_QOS),
-            "leader": probe.create_publisher(Odometry, "leader/odom", OBS_QOS),
-            "fellow_2": probe.create_publisher(Odometry, "follower_2/odom", OBS_QOS),
-            "fellow_3": probe.create_publisher(Odometry, "follower_3/odom", OBS_QOS)}
-    box = []
-    probe.create_subscription(JointState, "follower_1/cmd", box.append, CMD_QOS)
-
-    def matched():
-        assert proc.poll() is None, processes.log("mpc")
-        return all(p.get_subscription_count() > 0 for p in pubs.values()) and probe.count_publishers("/follower_1/cmd") > 0
-
-    wait_for(matched, 120.0, what="follower_node policy:=mpc to subscribe to its own and its fellows' topics")
+    _, pubs, box = _node_and_probe(
+        processes, probe, "mpc", "usv_formation.ros.follower_node",
+        _args(policy="mpc", scenario="triangle_static", follower_id=1),
+        {"odom": (Odometry, "follower_1/odom", OBS_QOS), "scan": (LaserScan, "follower_1/scan", OBS_QOS),
+         "joint_states": (JointState, "follower_1/joint_states", OBS_QOS), "leader": (Odometry, "leader/odom", OBS_QOS),
+         "fellow_2": (Odometry, "follower_2/odom", OBS_QOS), "fellow_3": (Odometry, "follower_3/odom", OBS_QOS)},
+        "follower_1/cmd")
     w = World(load_scenario("triangle_static"), 1, seed=0)
     sc = w.scenario
     ctx = FollowerContext.from_world(w).only((sc.offsets_d[0], sc.offsets_theta[0]))
