@@ -96,6 +96,9 @@ def test_config_validation_names_the_field():
         small_cfg(critic="gnn").validate()
     with pytest.raises(ValueError, match="n_followers"):
         small_cfg(n_followers=1).validate()
+    for bad in (0.0, 1.0, 1.5):
+        with pytest.raises(ValueError, match=r"gamma must be in \(0, 1\), got " + str(bad)):
+            small_cfg(gamma=bad).validate()
 
 
 def test_command_to_unit_inverts_unit_to_command():

@@ -51,6 +51,8 @@ class PPOConfig:
             raise ValueError(f"minibatches ({self.minibatches}) must divide the {n_seq} sequences per rollout")
         if not 1 <= self.n_dynamic_obstacles <= 10:
             raise ValueError(f"n_dynamic_obstacles must be in 1..10, got {self.n_dynamic_obstacles}")
+        if not 0.0 < self.gamma < 1.0:
+            raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
 
 
 def sequence_chunks(x: torch.Tensor, seq_len: int) -> torch.Tensor:
