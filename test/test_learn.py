@@ -151,6 +151,29 @@ def test_resume_continues_steps_and_optimiser(tmp_path):
     assert [h["steps"] for h in hist] == [64, 128]
 
 
+def test_linear_lr_schedule_falls_to_zero_and_a_resumed_run_continues_it(tmp_path):
+    from usv_formation.learn.training import scheduled_lr
+
+    assert scheduled_lr(3e-4, "constant", 50, 100) == 3e-4
+    assert scheduled_lr(3e-4, "linear", 0, 100) == 3e-4
+    assert scheduled_lr(3e-4, "linear", 25, 100) == pytest.approx(2.25e-4)
+    assert scheduled_lr(3e-4, "linear", 100, 100) == 0.0
+    assert scheduled_lr(3e-4, "linear", 130, 100) == 0.0  # never negative past the end
+    with pytest.raises(ValueError, match="lr_schedule must be one of"):
+        small_cfg(lr_schedule="cosine").validate()
+    torch.set_num_threads(1)
+    # 2 updates of 64 steps: they use base * (1, 1/2)
+    tr = MAPPOTrainer(small_cfg(total_steps=128, actor_lr=4e-4, critic_lr=8e-4, lr_schedule="linear"))
+    hist = tr.train(progress=False, checkpoint=tmp_path / "m.pt", checkpoint_every=1)
+    assert [h["actor_lr"] for h in hist] == pytest.approx([4e-4, 2e-4])
+    assert [g["lr"] for g in tr.opt.param_groups] == pytest.approx([2e-4, 4e-4])
+    tr2 = MAPPOTrainer(small_cfg(total_steps=256, actor_lr=4e-4, critic_lr=8e-4, lr_schedule="linear"))
+    tr2.resume(tmp_path / "m.pt")
+    hist = tr2.train(progress=False)
+    # resumed at step 128 of 256: the schedule goes on from 1/2, not from the start
+    assert [h["actor_lr"] for h in hist[2:]] == pytest.approx([2e-4, 1e-4])
+
+
 def test_resume_without_state_is_a_clear_error(tmp_path):
     tr = MAPPOTrainer(small_cfg())
     torch.save(tr.model.state_dict(), tmp_path / "w.pt")

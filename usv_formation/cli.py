@@ -135,7 +135,8 @@ def _cmd_train(args) -> int:
         overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight,
                      "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight}
         cfg = GPPOConfig(n_dynamic_obstacles=args.obstacles, n_envs=args.envs or 128, total_steps=args.steps, seed=args.seed,
-                         reward_overrides=overrides, actor_lr=args.lr, critic_lr=args.lr, gamma=args.gamma)
+                         reward_overrides=overrides, actor_lr=args.lr, critic_lr=args.lr, gamma=args.gamma,
+                         lr_schedule=args.lr_schedule)
         trainer = GPPOTrainer(cfg)
         out = args.out or "out/gppo_leader.pt"
     else:
@@ -145,7 +146,7 @@ def _cmd_train(args) -> int:
                           leader=args.leader, leader_model=args.leader_model or "", n_dynamic_obstacles=args.obstacles,
                           n_envs=args.envs or 64, total_steps=args.steps, seed=args.seed, actor_lr=args.lr,
                           critic_lr=args.lr, pretrain_iterations=args.pretrain, entropy_coef=args.entropy,
-                          gamma=args.gamma)
+                          gamma=args.gamma, lr_schedule=args.lr_schedule)
         trainer = MAPPOTrainer(cfg)
         out = args.out or f"out/{args.algorithm}_{args.followers}_followers.pt"
     if args.resume:
@@ -418,6 +419,8 @@ def main(argv=None) -> int:
     t.add_argument("--distance-weight", type=float, default=1.0)
     t.add_argument("--yaw-weight", type=float, default=0.2)
     t.add_argument("--lr", type=float, default=3e-4, help="actor and critic learning rate (Table 1: 3e-4)")
+    t.add_argument("--lr-schedule", choices=["constant", "linear"], default="constant",
+                   help="constant, or linear from --lr to 0 at --steps")
     t.add_argument("--gamma", type=float, default=0.95,
                    help="G-PPO / MAPPO discount factor (Table 1: 0.95, a 10 s horizon at the 0.5 s control period)")
     t.add_argument("--init", default=None, help="start from this model's weights (fine-tuning)")

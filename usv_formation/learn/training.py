@@ -42,6 +42,8 @@ class PPOConfig:
     reward_scale: float = 0.01
     total_steps: int = 2_000_000  # environment steps
     seed: int = 0
+    # "linear": both learning rates fall linearly from actor_lr / critic_lr to 0 at total_steps
+    lr_schedule: str = "constant"
 
     def validate(self) -> None:
         if self.rollout_steps % self.seq_len:
@@ -53,6 +55,26 @@ class PPOConfig:
             raise ValueError(f"n_dynamic_obstacles must be in 1..10, got {self.n_dynamic_obstacles}")
         if not 0.0 < self.gamma < 1.0:
             raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {list(LR_SCHEDULES)}, got {self.lr_schedule!r}")
+
+
+LR_SCHEDULES = ("constant", "linear")
+
+
+def scheduled_lr(base_lr: float, schedule: str, steps: int, total_steps: int) -> float:
+    """The learning rate after ``steps`` of ``total_steps``: ``base_lr`` throughout (constant) or
+    ``base_lr * (1 - steps / total_steps)`` (linear, 0 at the end; the usual PPO annealing)."""
+    if schedule == "constant":
+        return base_lr
+    return base_lr * max(0.0, 1.0 - steps / total_steps)
+
+
+def apply_lr_schedule(trainer) -> None:
+    """Set the optimiser's two groups (actor, critic) to the schedule's rate at ``trainer.steps``."""
+    cfg = trainer.cfg
+    for group, base in zip(trainer.opt.param_groups, (cfg.actor_lr, cfg.critic_lr)):
+        group["lr"] = scheduled_lr(base, cfg.lr_schedule, trainer.steps, cfg.total_steps)
 
 
 def sequence_chunks(x: torch.Tensor, seq_len: int) -> torch.Tensor:
@@ -117,10 +139,12 @@ def train_loop(trainer, name: str, progress: bool, checkpoint, checkpoint_every:
     bar = tqdm(total=cfg.total_steps, initial=trainer.steps, unit="step", disable=not progress, smoothing=0.1, desc=name)
     try:
         while trainer.steps < cfg.total_steps:
+            apply_lr_schedule(trainer)  # set from the step count, so a resumed run continues the schedule
             buf = trainer.collect()
             stats = trainer.update(buf)
             rec = trainer.recent()
-            row = {"steps": trainer.steps, "wall_s": time.time() - t0, "obstacles": cfg.n_dynamic_obstacles, **rec, **stats}
+            row = {"steps": trainer.steps, "wall_s": time.time() - t0, "obstacles": cfg.n_dynamic_obstacles,
+                   "actor_lr": trainer.opt.param_groups[0]["lr"], **rec, **stats}
             trainer.history.append(row)
             bar.update(cfg.rollout_steps * cfg.n_envs)
             bar.set_postfix(ep=rec["episodes"], success=f"{rec['success_rate']:.2f}", ret=f"{rec['return']:.0f}")
