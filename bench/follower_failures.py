@@ -51,6 +51,7 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--seed", type=int, default=700_000, help="episode k runs on seed + k (fresh: not a training seed)")
     ap.add_argument("--leader", default="gppo", choices=("gppo", "los"))
+    ap.add_argument("--leader-model", default=None, help="G-PPO leader .pt (default: the shipped one)")
     ap.add_argument("--slow-speed", type=float, default=0.5, help="m/s below which a follower counts as slow")
     ap.add_argument("--disturbance", choices=("calm", "verification"), default=None,
                     help="wind and waves (default: the scenario's, calm)")
@@ -65,7 +66,7 @@ def main(argv=None) -> int:
            "cells": []}
     for n_obs in [int(x) for x in a.obstacles.split(",")]:
         res = evaluate_followers(a.policy, model=model, n_followers=a.followers, obstacles=n_obs, episodes=a.episodes,
-                                 seed=a.seed, leader=a.leader, slow_speed=a.slow_speed,
+                                 seed=a.seed, leader=a.leader, leader_model=a.leader_model, slow_speed=a.slow_speed,
                                  disturbance=a.disturbance)
         rows = table(res)
         print(f"\n{a.policy}, {a.followers} followers, {n_obs} obstacles, {res['disturbance']}, {a.episodes} episodes from seed {a.seed}: "

@@ -151,6 +151,25 @@ def test_resume_continues_steps_and_optimiser(tmp_path):
     assert [h["steps"] for h in hist] == [64, 128]
 
 
+def test_gppo_training_is_deterministic_under_its_seed(tmp_path):
+    """The leader's training command (gamma, linear schedule) gives the same weights twice
+    under one seed, and other weights under another."""
+    from usv_formation.learn.gppo import GPPOConfig, GPPOTrainer
+
+    torch.set_num_threads(1)
+
+    def run(seed):
+        cfg = GPPOConfig(n_dynamic_obstacles=3, n_envs=4, rollout_steps=16, seq_len=8, minibatches=2, epochs=1,
+                         total_steps=128, seed=seed, gamma=0.98, lr_schedule="linear")
+        tr = GPPOTrainer(cfg)
+        tr.train(progress=False)
+        return torch.cat([p.detach().flatten() for p in tr.model.parameters()])
+
+    a, b, c = run(5), run(5), run(6)
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+
+
 def test_linear_lr_schedule_falls_to_zero_and_a_resumed_run_continues_it(tmp_path):
     from usv_formation.learn.training import scheduled_lr
 
