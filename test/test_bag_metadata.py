@@ -64,6 +64,7 @@ def recorded(tmp_path_factory):
     with open(log, "w") as fh:
         proc = subprocess.Popen([sys.executable, "-m", "usv_formation.ros.sim_node", "--ros-args",
                                  "-p", "scenario:=triangle_static", "-p", "mode:=realtime", "-p", "rate_hz:=20.0",
+                                 "-p", "start_wait_s:=0.0",
                                  "-p", f"max_steps:={STEPS}", "-p", f"record:={bag}"],
                                 env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
         try:

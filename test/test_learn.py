@@ -265,6 +265,9 @@ def test_trained_leader_drives_the_formation_task_and_holds_at_its_goal():
     assert shipped_model("gppo_leader.pt").exists()
     task = make_formation_task(small_cfg(leader="gppo", n_dynamic_obstacles=1), 4, seed=11, auto_reset=False)
     assert isinstance(task.leader.policy, GPPOPolicy)
+    # the hold alone: its run from things closing in while it holds has a test of its own
+    # (test_a_still_leader_runs_across_a_thing_closing_on_it)
+    task.leader.policy.hold_evade_m = 0.0
     task.leader = rec = _Recorder(task.leader)
     task.reset(seeds=11 + np.arange(4))
     forca = engine_followers("forca", task.world)

@@ -90,7 +90,7 @@ def test_replaying_a_recorded_run_reproduces_the_topic_stream(processes, tmp_pat
 
     bag = tmp_path / "bag"
     sim = _node(processes, "sim", "usv_formation.ros.sim_node", scenario="triangle_static", mode="realtime",
-                rate_hz=20.0, record=str(bag), max_steps=40)
+                rate_hz=20.0, start_wait_s=0.0, record=str(bag), max_steps=40)
     sim.wait(timeout=60)
     assert sim.returncode == 0, processes.log("sim")
     want = {"/leader/odom": [], "/follower_1/scan": []}

@@ -268,6 +268,8 @@ def test_faulty_commands_rejected_or_clamped(processes, ns, make_agent):
     agent.spin_until(lambda: agent.status.get("stale", 0) >= 1, 10, "the stale command counted")
     st = agent.status
     n = st["total_steps"]
+    # step n's odometry went out before its status but on other topics: it may come after it
+    agent.spin_until(lambda: all(n * DT_NS in agent.odom[v] for v in VESSELS), 10, f"the odometry of step {n}")
     assert st["rejected"] >= 3 * n and st["clamped"] >= n
     assert st["misses"] == {v: 0 for v in VESSELS}, "a rejected answer must still count as an answer"
     for v in VESSELS:

@@ -127,9 +127,39 @@ def test_lockstep_answers_misses_dead_agents_and_stale_commands():
     assert sim.n_stale == 1
 
 
+def test_realtime_clock_waits_for_every_first_command_or_start_wait_s():
+    io = FakeIO()
+    sim = SimSession(_config(mode="realtime", start_wait_s=30.0), io, NAMES)
+    sim.start()
+    sim.command(0, 0, lambda: (0.0, 2.0))
+    sim.command(2, 0, lambda: (0.1, 2.0))
+    for _ in range(5):  # two of four have answered: the first observation goes out again, no step, no miss
+        sim.tick()
+    assert sim.total_steps == 0 and sim.misses == [0, 0, 0, 0] and sim.status()["waiting_for_agents"]
+    assert io.calls[-5:] == ["republish"] * 5
+    sim.command(1, 0, lambda: (0.0, 2.0))
+    sim.command(3, 0, _bad)  # even a rejected command says the agent is there
+    sim.tick()
+    assert sim.total_steps == 1 and sim.misses == [0, 0, 0, 0] and not sim.status()["waiting_for_agents"]
+    assert io.calls[-1] == "obs"
+    # nobody answers at all: the world moves on once start_wait_s has passed since start()
+    io2 = FakeIO()
+    quiet = SimSession(_config(mode="realtime", start_wait_s=30.0), io2, NAMES)
+    quiet.start()
+    quiet.tick()
+    assert quiet.total_steps == 0
+    quiet._started -= 30.0  # as if 30 s of wall time had gone by
+    quiet.tick()
+    assert quiet.total_steps == 1 and quiet.misses == [1, 1, 1, 1]
+    # after the first step the gate is gone: a vessel that falls silent is counted at once
+    sim.command(0, 1, lambda: (0.0, 2.0))
+    sim.tick()
+    assert sim.total_steps == 2 and sim.misses == [0, 1, 1, 1]
+
+
 def test_realtime_ticks_and_max_steps():
     io = FakeIO()
-    sim = SimSession(_config(mode="realtime", max_steps=3), io, NAMES)
+    sim = SimSession(_config(mode="realtime", max_steps=3, start_wait_s=0.0), io, NAMES)
     sim.start()
     sim.command(0, 5, lambda: (0.0, 2.0))
     sim.command(0, 4, lambda: (0.0, 2.0))  # older than its previous one: stale

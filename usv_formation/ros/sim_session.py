@@ -35,6 +35,11 @@ from the policy.
 latest valid command, so the sim runs ``rate_hz * control_period`` times faster than real
 time (10 Hz x 0.5 s = 5x). A command older than the vessel's previous one is stale. A vessel
 that sent nothing for ``dead_after_misses`` ticks gets its command from ``dead_agent_policy``.
+The clock starts when every vessel has sent its first command, or ``start_wait_s`` of wall
+time after the session started, whichever comes first: until then the ticks republish the
+first observation (not recorded again) and count no misses, so that agents started together
+with the node drive from step 0 even when their start-up (imports, discovery) takes longer
+than the sim's. With nobody answering the world moves on after ``start_wait_s``.
 
 Commands: rudder (rad) and speed (m/s) are clamped to the action space (+-20 deg,
 [0, 5] m/s) with a warning naming the vessel and the value; NaN/inf, wrong, missing or
@@ -97,6 +102,8 @@ PARAMETERS = {
     "mode": ("lockstep", "'lockstep': advance when every active agent has answered the observation; "
                          "'realtime': advance at rate_hz with the latest commands", None, MODES),
     "rate_hz": (10.0, "realtime mode: control steps per second of wall time", (0.01, 1000.0), None),
+    "start_wait_s": (5.0, "realtime mode: longest wait (wall time) for every vessel's first command before the "
+                          "clock starts; 0 = start at once", (0.0, 3600.0), None),
     "lockstep_timeout_s": (1.0, "lockstep mode: seconds to wait for answers before counting misses",
                            (0.001, 3600.0), None),
     "dead_agent_policy": ("hold", "command of an agent that missed a step or is dead: 'hold' = its last valid "
@@ -188,6 +195,8 @@ class SimSession:
         self.disturbance = cfg["disturbance"] or None
         self.seed = cfg["seed"]
         self.timeout_s = cfg["lockstep_timeout_s"]
+        self.start_wait_s = cfg["start_wait_s"]
+        self._started = math.inf  # monotonic time of start()
         self._slack = 0.05 * self.timeout_s
         self.max_error = load_reward_params()[1].max_error
         self.world = w = make_world(self.scenario, self.disturbance, self.seed)
@@ -232,6 +241,7 @@ class SimSession:
 
     def start(self) -> None:
         """Publish the first episode's markers and observation and open it for answers."""
+        self._started = time.monotonic()
         self._start_episode(first=True)
 
     def status(self) -> dict:
@@ -470,9 +480,17 @@ class SimSession:
         self._publish(record=False)
 
     def tick(self) -> None:
-        """Realtime timer: count who sent nothing since the last tick, then step."""
+        """Realtime timer: count who sent nothing since the last tick, then step; before the
+        run's first step, wait (republishing) for every vessel's first command, at most
+        ``start_wait_s`` from the start (module docstring)."""
         if self.done:
             return
+        if (self.total_steps == 0 and min(self.last_cmd_ns) < 0
+                and time.monotonic() - self._started < self.start_wait_s):
+            self.waiting = True
+            self._publish(record=False)
+            return
+        self.waiting = False
         for j in range(self.n_vessels):
             if self.fresh[j]:
                 self.consecutive[j] = 0
