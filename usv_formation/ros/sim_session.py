@@ -228,7 +228,9 @@ class SimSession:
         self.n_rejected = 0
         self.n_stale = 0
         self.n_clamped = 0
-        self.waiting = False  # lockstep: nobody answered the last observation before the timeout
+        # lockstep: nobody answered the last observation before the timeout; realtime: the clock
+        # still waits for the vessels' first commands (start_wait_s)
+        self.waiting = False
         self.timeout_steps = 0  # lockstep: steps taken by the timer (someone not answering was waited for)
         self.rudder_rate = np.zeros(V)  # mean actual rudder rate over the last control period (rad/s)
         self._rud = np.zeros((1, V))
