@@ -200,34 +200,45 @@ def test_resume_without_state_is_a_clear_error(tmp_path):
         tr.resume(tmp_path / "w.pt")
 
 
-def _imitation_error(tr, steps=32) -> float:
-    """Mean squared distance of the actor's mean to F-ORCA's command along an F-ORCA rollout."""
+def _imitation_error(tr, teacher="forca", steps=32) -> float:
+    """Mean squared distance of the actor's mean to the teacher's command along the teacher's rollout."""
     from usv_formation.policies.engine import engine_followers
 
     task, E, N = tr.task, tr.cfg.n_envs, tr.N
-    forca = engine_followers("forca", task.world)
+    expert = engine_followers(teacher, task.world)
     obs = task.reset(seeds=500 + np.arange(E))
     h, start, err = tr.model.actor.initial_state(E * N), torch.ones(E * N), []
     for _ in range(steps):
-        label = command_to_unit(forca(), task.rudder_limit, task.speed_limit)
+        cmd = expert()  # once per step: the MPC's scan tracker has memory
+        label = command_to_unit(cmd, task.rudder_limit, task.speed_limit)
         with torch.no_grad():
             a, h = tr.model.actor.act_deterministic(torch.as_tensor(obs).view(E * N, -1), h, start)
         err.append(np.mean((a.numpy().reshape(E, N, 2) - label) ** 2))
-        obs, _, term, trunc, _ = task.step(forca())
+        obs, _, term, trunc, _ = task.step(cmd)
         start = torch.as_tensor(np.repeat(term | trunc, N).astype(np.float32))
     return float(np.mean(err))
 
 
-def test_dagger_fits_forca():
+@pytest.mark.parametrize("teacher", ["forca", "mpc"])
+def test_dagger_fits_the_teacher(teacher):
     torch.set_num_threads(1)
-    from usv_formation.learn.imitation import dagger_forca
+    from usv_formation.learn.imitation import dagger
 
     tr = MAPPOTrainer(small_cfg(n_envs=8))
-    before = _imitation_error(tr)
-    losses = dagger_forca(tr, iterations=3, steps_per_iteration=64, epochs=25, progress=False)
-    after = _imitation_error(tr)
+    before = _imitation_error(tr, teacher)
+    losses = dagger(tr, iterations=3, steps_per_iteration=64, epochs=25, progress=False, teacher=teacher)
+    after = _imitation_error(tr, teacher)
     assert len(losses) == 3 and all(np.isfinite(losses))
     assert after < 0.5 * before, (before, after)
+
+
+def test_dagger_teacher_is_checked():
+    from usv_formation.learn.imitation import dagger
+
+    with pytest.raises(ValueError, match="teacher"):
+        MAPPOTrainer(small_cfg(teacher="apf"))
+    with pytest.raises(ValueError, match="'teacher'"):
+        dagger(MAPPOTrainer(small_cfg()), iterations=1, steps_per_iteration=8, teacher="los", progress=False)
 
 
 def test_follower_policy_resets_memory_per_environment(tmp_path):

@@ -146,6 +146,7 @@ def _cmd_train(args) -> int:
                           leader=args.leader, leader_model=args.leader_model or "", n_dynamic_obstacles=args.obstacles,
                           n_envs=args.envs or 64, total_steps=args.steps, seed=args.seed, actor_lr=args.lr,
                           critic_lr=args.lr, pretrain_iterations=args.pretrain, entropy_coef=args.entropy,
+                          teacher=args.teacher, pretrain_steps=args.pretrain_steps,
                           gamma=args.gamma, lr_schedule=args.lr_schedule)
         trainer = MAPPOTrainer(cfg)
         out = args.out or f"out/{args.algorithm}_{args.followers}_followers.pt"
@@ -411,7 +412,10 @@ def main(argv=None) -> int:
                    help="leader: gppo (default), sac, ddpg (stable-baselines3); followers: mha_mappo (default), mappo")
     t.add_argument("--leader", choices=["gppo", "los"], default="gppo", help="followers: who drives the virtual leader")
     t.add_argument("--leader-model", default=None, help="followers: G-PPO leader model (default: the shipped one)")
-    t.add_argument("--pretrain", type=int, default=4, help="followers: DAgger iterations imitating F-ORCA first (0: none)")
+    t.add_argument("--pretrain", type=int, default=4, help="followers: DAgger iterations imitating the teacher first (0: none)")
+    t.add_argument("--teacher", choices=["forca", "mpc"], default="forca",
+                   help="followers: the DAgger teacher, F-ORCA (the paper's) or our model-predictive follower")
+    t.add_argument("--pretrain-steps", type=int, default=128, help="followers: environment steps per DAgger iteration")
     t.add_argument("--entropy", type=float, default=0.0, help="followers: entropy bonus (eq. 15's alpha)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--safety-form", choices=["paper", "shaped"], default="shaped")

@@ -1,7 +1,11 @@
-"""Warm start of the followers' actor by imitation of F-ORCA (DAgger), before MAPPO.
+"""Warm start of the followers' actor by imitation of a teacher (DAgger), before MAPPO.
 
-The teacher is :class:`usv_formation.policies.forca.FORCAPolicy`, the F-ORCA of the senses
-(own lidar), so the labels use nothing the follower cannot sense.
+The teacher is a registered follower policy acting on the followers' senses, so the labels
+use nothing the follower cannot sense: ``forca`` (:class:`usv_formation.policies.forca.FORCAPolicy`,
+the paper's F-ORCA on the own lidar; the default) or ``mpc``
+(:class:`usv_formation.policies.mpc.MPCFollowerPolicy`, our model-predictive follower, which
+also reads the fellows' shared states and tracks obstacle motion from scans; about 2.5 times
+F-ORCA's success behind the shipped leader, and some 20 times slower to label with).
 
 Why: on this 2-core machine reinforcement learning from a random policy spends most of its
 budget in episodes that end in a collision within seconds (measured: all of the first 60
@@ -11,9 +15,9 @@ F-ORCA cannot do (yield to crossing ships and re-form, hold the formation at the
 critic is not pre-trained, so MHA-MAPPO and MAPPO start from the same actor and differ only
 in their critic. ``pretrain=0`` trains from scratch.
 
-DAgger (Ross et al., 2011): iteration k rolls out a mixture that follows F-ORCA with
+DAgger (Ross et al., 2011): iteration k rolls out a mixture that follows the teacher with
 probability beta_k = 0.5^k (per environment and step) and the current actor otherwise, labels
-every visited observation with F-ORCA's command, and fits the actor's Gaussian mean to all
+every visited observation with the teacher's command, and fits the actor's Gaussian mean to all
 labels so far (mean squared error in the normalised action space, through the GRU on chunks
 of ``seq_len`` steps).
 """
@@ -26,7 +30,8 @@ import torch
 from ..core.senses import follower_senses
 from ..core.gym_env import unit_to_command
 from ..policies.base import FollowerContext
-from ..policies.forca import FORCAPolicy
+
+TEACHERS = ("forca", "mpc")
 
 
 def command_to_unit(cmd: np.ndarray, rudder_limit: float, speed_limit: float) -> np.ndarray:
@@ -35,14 +40,20 @@ def command_to_unit(cmd: np.ndarray, rudder_limit: float, speed_limit: float) ->
     return np.clip(np.stack([cmd[..., 0] / rudder_limit, 2.0 * cmd[..., 1] / speed_limit - 1.0], axis=-1), -1.0, 1.0)
 
 
-def dagger_forca(trainer, iterations: int = 4, steps_per_iteration: int = 256, epochs: int = 8,
-                 lr: float = 1e-3, progress: bool = True) -> list[float]:
-    """Fit ``trainer.model.actor`` to F-ORCA on ``trainer.task``; returns the final MSE per iteration."""
+def dagger(trainer, iterations: int = 4, steps_per_iteration: int = 256, epochs: int = 8,
+           lr: float = 1e-3, progress: bool = True, teacher: str = "forca") -> list[float]:
+    """Fit ``trainer.model.actor`` to ``teacher`` (one of :data:`TEACHERS`) on ``trainer.task``;
+    returns the final MSE per iteration."""
     from tqdm import tqdm
 
+    from ..policies import FOLLOWER_POLICIES
+
+    if teacher not in TEACHERS:
+        raise ValueError(f"parameter 'teacher' must be one of {list(TEACHERS)}, got {teacher!r}")
     task, actor, N, E = trainer.task, trainer.model.actor, trainer.N, trainer.cfg.n_envs
     L = trainer.cfg.seq_len
-    forca = FORCAPolicy(FollowerContext.from_world(task.world))  # the F-ORCA of evaluate and follower_node
+    # the policy of evaluate and follower_node, on the same senses
+    expert = FOLLOWER_POLICIES.get(teacher)(FollowerContext.from_world(task.world), E)
     opt = torch.optim.Adam(actor.parameters(), lr=lr)
     rng = np.random.default_rng(trainer.cfg.seed + 7)
     data_obs, data_lab, data_start = [], [], []
@@ -50,12 +61,12 @@ def dagger_forca(trainer, iterations: int = 4, steps_per_iteration: int = 256, e
     obs = task.reset()
     h = actor.initial_state(E * N)
     start = torch.ones(E)
-    bar = tqdm(total=iterations * steps_per_iteration, unit="step", desc="DAgger from F-ORCA", disable=not progress)
+    bar = tqdm(total=iterations * steps_per_iteration, unit="step", desc=f"DAgger from {teacher}", disable=not progress)
     for k in range(iterations):
         beta = 0.5**k
         ob, lab, st = [], [], []
         for _ in range(steps_per_iteration):
-            label_cmd = forca.act(follower_senses(task.world))
+            label_cmd = expert.act(follower_senses(task.world))
             label = command_to_unit(label_cmd, task.rudder_limit, task.speed_limit).astype(np.float32)
             with torch.no_grad():
                 a, h = actor.act_deterministic(torch.as_tensor(obs).view(E * N, -1), h, start.repeat_interleave(N))
@@ -66,6 +77,8 @@ def dagger_forca(trainer, iterations: int = 4, steps_per_iteration: int = 256, e
             lab.append(label)
             st.append(start.numpy().copy())
             obs, _, term, trunc, _ = task.step(cmd)
+            if (term | trunc).any():  # the task reset these environments: so does the teacher's memory
+                expert.reset(term | trunc)
             start = torch.as_tensor((term | trunc).astype(np.float32))
             bar.update(1)
         data_obs.append(np.stack(ob))

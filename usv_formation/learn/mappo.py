@@ -48,7 +48,8 @@ class MAPPOConfig(PPOConfig):
     # eq. 22 as printed pays less the closer the obstacle (see core/rewards.py); train with the
     # penalty that grows as it closes in, as the text describes
     reward_overrides: dict = field(default_factory=lambda: {"proximity_form": "shaped"})
-    pretrain_iterations: int = 4  # DAgger iterations imitating F-ORCA before MAPPO (0: from scratch)
+    pretrain_iterations: int = 4  # DAgger iterations imitating the teacher before MAPPO (0: from scratch)
+    teacher: str = "forca"  # the DAgger teacher (learn.imitation.TEACHERS): F-ORCA, or our model-predictive follower
     pretrain_steps: int = 128  # environment steps per DAgger iteration
     init_log_std: float = -1.0  # exploration noise of the actor at the start of MAPPO
 
@@ -60,6 +61,13 @@ class MAPPOConfig(PPOConfig):
             raise ValueError(f"leader must be 'gppo' or 'los', got {self.leader!r}")
         if self.n_followers < 2:
             raise ValueError(f"n_followers must be >= 2 (a centralised critic over one follower is PPO), got {self.n_followers}")
+        from .imitation import TEACHERS
+
+        if self.teacher not in TEACHERS:
+            raise ValueError(f"teacher must be one of {list(TEACHERS)}, got {self.teacher!r}")
+        if self.pretrain_iterations < 0 or self.pretrain_steps < 1:
+            raise ValueError(f"pretrain_iterations must be >= 0 and pretrain_steps >= 1, got "
+                             f"{self.pretrain_iterations} and {self.pretrain_steps}")
 
     @property
     def algorithm(self) -> str:
@@ -189,12 +197,12 @@ class MAPPOTrainer:
         return recent_episodes(self.episodes, n)
 
     def pretrain(self, progress: bool = True) -> None:
-        """DAgger from F-ORCA (``learn.imitation``), once, before the first MAPPO update."""
-        from .imitation import dagger_forca
+        """DAgger from the teacher (``learn.imitation``), once, before the first MAPPO update."""
+        from .imitation import dagger
 
         if self.cfg.pretrain_iterations > 0 and self.steps == 0 and not self.pretrain_losses:
-            self.pretrain_losses = dagger_forca(self, self.cfg.pretrain_iterations, self.cfg.pretrain_steps,
-                                                progress=progress)
+            self.pretrain_losses = dagger(self, self.cfg.pretrain_iterations, self.cfg.pretrain_steps,
+                                          progress=progress, teacher=self.cfg.teacher)
 
     def train(self, progress=True, checkpoint: str | Path | None = None, checkpoint_every: int = 20,
               tensorboard: str | Path | None = None) -> list[dict]:
