@@ -1,6 +1,12 @@
 """Copy the follower models made by ``scripts/train_followers.sh`` into ``usv_formation/models``.
 
     python scripts/ship_follower_models.py ALGORITHM TRAIN_DIR [EVAL_DIR]
+    python scripts/ship_follower_models.py --one-command ALGORITHM FOLLOWERS RUN.pt [EVAL.json]
+
+The second form ships one model that one ``usv-formation train followers`` command made (e.g.
+the DAgger from the MPC teacher and MAPPO in one run): its lineage is that command, read from
+the run's own sidecar (``reproduce``), and ``EVAL.json`` an ``evaluate --json`` of exactly
+these weights.
 
 ``TRAIN_DIR`` is the script's output folder (``stage3/`` holds the 6-follower model after its
 three stages, ``f2/``..``f4/`` the 2-4 follower models). The shipped sidecar is the training
@@ -102,7 +108,47 @@ def ship(algo: str, train: Path, evals: Path | None) -> None:
         print(f"shipped {dst} ({meta['sha256'][:12]})")
 
 
+def _evaluation(algo: str, n: int, src: Path, ev: Path, digest: str) -> dict:
+    rows = json.loads(ev.read_text())
+    if any(Path(r["model"]).resolve() != src.resolve() for r in rows):
+        raise SystemExit(f"{ev} evaluated another model")
+    return {"command": (f"usv-formation evaluate --policy {algo} --followers {n} --obstacles "
+                        f"{','.join(str(r['obstacles']) for r in rows)} --episodes {rows[0]['episodes']} "
+                        f"--seed {rows[0]['seed']} --model {src} --json {ev}"),
+            "note": f"evaluated on the training output before the copy (same sha256 {digest[:12]})",
+            "deterministic": True, "leader": rows[0]["leader"],
+            "per_obstacle_count": {str(r["obstacles"]): {k: v for k, v in r.items()
+                                                         if k not in ("model", "policy", "episode_outcomes",
+                                                                      "episode_steps")} for r in rows}}
+
+
+def ship_one(algo: str, n: int, src: Path, ev: Path | None) -> None:
+    meta = json.loads(src.with_suffix(".json").read_text())
+    cmd = meta.get("reproduce")
+    if not cmd:
+        raise SystemExit(f"{src.with_suffix('.json')} records no 'reproduce' command: it was not made by the CLI")
+    dst = MODELS / f"{algo}_{n}_followers.pt"
+    shutil.copyfile(src, dst)
+    if src.with_suffix(".history.json").exists():
+        shutil.copyfile(src.with_suffix(".history.json"), dst.with_suffix(".history.json"))
+    meta["observation"] = ("36 features per follower from its senses only (usv_formation/core/observations.py; "
+                           "ORCA's v_new from the own lidar returns, core/scan_orca.py)")
+    meta["sha256"] = sha256(dst)
+    meta["lineage"] = [{"stage": 1, "command": cmd, "steps": meta.get("steps"),
+                        "train_wall_s": round(float(meta.get("train_wall_s", 0.0)), 1),
+                        "note": "one command: DAgger from the teacher, then MAPPO (train_wall_s: the MAPPO part)"}]
+    for k in [k for k in meta if k.startswith("evaluation_")]:
+        meta.pop(k)
+    if ev is not None:
+        meta[f"evaluation_{n}_followers"] = _evaluation(algo, n, src, ev, meta["sha256"])
+    dst.with_suffix(".json").write_text(json.dumps(meta, indent=2))
+    print(f"shipped {dst} ({meta['sha256'][:12]})")
+
+
 if __name__ == "__main__":
+    if len(sys.argv) >= 5 and sys.argv[1] == "--one-command" and sys.argv[2] in ("mha_mappo", "mappo"):
+        ship_one(sys.argv[2], int(sys.argv[3]), Path(sys.argv[4]), Path(sys.argv[5]) if len(sys.argv) > 5 else None)
+        raise SystemExit(0)
     if len(sys.argv) not in (3, 4) or sys.argv[1] not in ("mha_mappo", "mappo"):
         raise SystemExit(__doc__)
     ship(sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3]) if len(sys.argv) == 4 else None)
