@@ -105,3 +105,22 @@ def test_pip_only_packages_are_pinned_in_requirements():
     pinned = {re.split(r"[=<>\[ ]", line.strip())[0].lower() for line in (REPO / "requirements.txt").read_text().splitlines()
               if line.strip() and not line.startswith("#")}
     assert pip_only and pip_only <= pinned, pip_only - pinned
+
+
+def test_shipped_models_match_their_sidecars():
+    """Every shipped model has a JSON sidecar that says how it was made (``reproduce`` or
+    ``lineage``), and where the sidecar records the weights' sha256 it is that of the file next
+    to it: a model copied in without its sidecar (or the other way round) fails here."""
+    import hashlib
+    import json
+
+    models = REPO / "usv_formation" / "models"
+    weights = sorted(list(models.glob("*.pt")) + list(models.glob("*.zip")))
+    assert len(weights) >= 11, weights  # the leaders (3) and the followers (2 algorithms x 4 sizes)
+    for w in weights:
+        side = w.with_suffix(".json")
+        assert side.is_file(), f"{w.name} has no sidecar"
+        meta = json.loads(side.read_text())
+        assert meta.get("reproduce") or meta.get("lineage"), f"{side.name} records no command that made it"
+        if "sha256" in meta:
+            assert meta["sha256"] == hashlib.sha256(w.read_bytes()).hexdigest(), f"{side.name}: sha256 is not {w.name}'s"
