@@ -90,18 +90,7 @@ def ship(algo: str, train: Path, evals: Path | None) -> None:
         meta.pop("earlier_attempts", None)
         ev = evals / f"new_{algo}_{n}.json" if evals else None
         if ev is not None and ev.exists():
-            rows = json.loads(ev.read_text())
-            if any(Path(r["model"]).resolve() != src.resolve() for r in rows):
-                raise SystemExit(f"{ev} evaluated another model")
-            meta[f"evaluation_{n}_followers"] = {
-                "command": (f"usv-formation evaluate --policy {algo} --followers {n} --obstacles "
-                            f"{','.join(str(r['obstacles']) for r in rows)} --episodes {rows[0]['episodes']} "
-                            f"--seed {rows[0]['seed']} --model {src} --json {ev}"),
-                "note": f"evaluated on the training output before the copy (same sha256 {meta['sha256'][:12]})",
-                "deterministic": True, "leader": rows[0]["leader"],
-                "per_obstacle_count": {str(r["obstacles"]): {k: v for k, v in r.items()
-                                                             if k not in ("model", "policy", "episode_outcomes",
-                                                                          "episode_steps")} for r in rows}}
+            meta[f"evaluation_{n}_followers"] = _evaluation(algo, n, src, ev, meta["sha256"])
         else:
             meta.pop(f"evaluation_{n}_followers", None)
         dst.with_suffix(".json").write_text(json.dumps(meta, indent=2))
