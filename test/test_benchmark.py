@@ -16,6 +16,7 @@ import pytest
 from usv_formation.analysis import benchmark as bm
 from usv_formation.cli import main
 
+REPO = Path(__file__).resolve().parents[1]
 DOMAIN = module_domain(74)  # this module's own ROS_DOMAIN_ID (conftest's fixtures follow it)
 
 
@@ -97,7 +98,9 @@ def test_training_curves(smoke):
     # the shipped 6-follower models' own training curves (their history files), both critics
     shipped = _rows(out / "fig8_shipped_training.csv")
     assert {r["method"] for r in shipped} == {"mha_mappo", "mappo"}
-    assert max(int(r["episodes"]) for r in shipped) > 10_000
+    for method in ("mha_mappo", "mappo"):  # the whole curve, to the shipped model's last episode
+        hist = json.loads((REPO / "usv_formation" / "models" / f"{method}_6_followers.history.json").read_text())
+        assert max(int(r["episodes"]) for r in shipped if r["method"] == method) == hist[-1]["episodes"] > 1000
     _png_ok(out / "fig8_shipped_6_followers.png")
 
 

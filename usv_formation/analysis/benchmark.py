@@ -237,7 +237,7 @@ def _curve_band(curves: list[tuple[np.ndarray, np.ndarray]], n: int = 120):
 def shipped_fig8(out: Path) -> list[str]:
     """Fig. 8(d) at the shipped models' own scale: the training histories that the shipped
     6-follower MHA-MAPPO and MAPPO models left (``usv_formation/models/*_6_followers.history.json``,
-    one seed each, three stages at 5, 10 and 5 obstacles), as ``fig8_shipped_training.csv`` and
+    one seed each; their stages are in the sidecars' ``lineage``), as ``fig8_shipped_training.csv`` and
     ``fig8_shipped_6_followers.png``. Nothing is trained here; returns the files written."""
     from ..policies.checkpoints import MODELS_DIR
 
@@ -250,7 +250,7 @@ def shipped_fig8(out: Path) -> list[str]:
         return []
     _write_csv(out / "fig8_shipped_training.csv", rows, TRAIN_COLUMNS)
     plot_training(rows, out / "fig8_shipped_6_followers.png",
-                  "Fig. 8(d) at the shipped models' scale: 6 followers, one seed, stages at 5, 10, 5 obstacles")
+                  "Fig. 8(d) at the shipped models' scale: 6 followers, one seed (stages: the sidecars' lineage)")
     return ["fig8_shipped_training.csv", "fig8_shipped_6_followers.png"]
 
 
@@ -864,9 +864,9 @@ def render_markdown(out: str | Path, image_prefix: str = "", title: str = "Bench
     if f8s.exists():
         rows = read_csv(f8s)
         lines += ["### Fig. 8(d) at the shipped models' scale", "",
-                  "The training histories of the shipped 6-follower models (one seed each; the same three stages, "
-                  "5, 10 and 5 dynamic obstacles, the last at learning rate 1e-4; see the sidecars' `lineage`). "
-                  "The jumps in the curves are the stage changes.", ""]
+                  "The training histories of the shipped 6-follower models (one seed each, the same stages for both; "
+                  "the commands are in the sidecars' `lineage`). Where there are several stages, the jumps in the "
+                  "curves are the stage changes.", ""]
         if (out / "fig8_shipped_6_followers.png").exists():
             lines += [f"![Fig. 8(d), shipped]({image_prefix}fig8_shipped_6_followers.png)", ""]
         lines += _md_table(["method", "followers", "seeds", "episodes", "steps", "final success", "navigation time (s)",
