@@ -26,6 +26,9 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from usv_formation.learn.evaluate import sidecar_summary  # noqa: E402
 MODELS = ROOT / "usv_formation" / "models"
 STAGES_6 = [
     (5, "usv-formation train followers --algorithm {a} --followers 6 --obstacles 5 --steps 800000 --out {d}/stage1/{a}_6.pt",
@@ -77,16 +80,9 @@ def ship(algo: str, train: Path, evals: Path | None) -> None:
                           "steps": side["steps"], "train_wall_s": round(side["train_wall_s"], 1),
                           "note": "150 k steps with n followers from the 6-follower actor"}])
     for n, (src, lin) in models.items():
-        dst = MODELS / f"{algo}_{n}_followers.pt"
-        shutil.copyfile(src, dst)
-        if src.with_suffix(".history.json").exists():
-            shutil.copyfile(src.with_suffix(".history.json"), dst.with_suffix(".history.json"))
-        meta = json.loads(src.with_suffix(".json").read_text())
-        meta["observation"] = ("36 features per follower from its senses only (usv_formation/core/observations.py; "
-                               "ORCA's v_new from the own lidar returns, core/scan_orca.py)")
+        dst, meta = _copy_in(algo, n, src)
         meta["lineage"] = lin
         meta["reproduce"] = reproduce
-        meta["sha256"] = sha256(dst)
         meta.pop("earlier_attempts", None)
         ev = evals / f"new_{algo}_{n}.json" if evals else None
         if ev is not None and ev.exists():
@@ -106,23 +102,28 @@ def _evaluation(algo: str, n: int, src: Path, ev: Path, digest: str) -> dict:
                         f"--seed {rows[0]['seed']} --model {src} --json {ev}"),
             "note": f"evaluated on the training output before the copy (same sha256 {digest[:12]})",
             "deterministic": True, "leader": rows[0]["leader"],
-            "per_obstacle_count": {str(r["obstacles"]): {k: v for k, v in r.items()
-                                                         if k not in ("model", "policy", "episode_outcomes",
-                                                                      "episode_steps")} for r in rows}}
+            "per_obstacle_count": {str(r["obstacles"]): sidecar_summary(r) for r in rows}}
 
 
-def ship_one(algo: str, n: int, src: Path, ev: Path | None) -> None:
-    meta = json.loads(src.with_suffix(".json").read_text())
-    cmd = meta.get("reproduce")
-    if not cmd:
-        raise SystemExit(f"{src.with_suffix('.json')} records no 'reproduce' command: it was not made by the CLI")
+def _copy_in(algo: str, n: int, src: Path) -> tuple[Path, dict]:
+    """Copy the weights (and the training history) of ``src`` into the package; returns the
+    destination and the run's sidecar with the observation described and the copy's sha256."""
     dst = MODELS / f"{algo}_{n}_followers.pt"
     shutil.copyfile(src, dst)
     if src.with_suffix(".history.json").exists():
         shutil.copyfile(src.with_suffix(".history.json"), dst.with_suffix(".history.json"))
+    meta = json.loads(src.with_suffix(".json").read_text())
     meta["observation"] = ("36 features per follower from its senses only (usv_formation/core/observations.py; "
                            "ORCA's v_new from the own lidar returns, core/scan_orca.py)")
     meta["sha256"] = sha256(dst)
+    return dst, meta
+
+
+def ship_one(algo: str, n: int, src: Path, ev: Path | None) -> None:
+    cmd = json.loads(src.with_suffix(".json").read_text()).get("reproduce")
+    if not cmd:
+        raise SystemExit(f"{src.with_suffix('.json')} records no 'reproduce' command: it was not made by the CLI")
+    dst, meta = _copy_in(algo, n, src)
     meta["lineage"] = [{"stage": 1, "command": cmd, "steps": meta.get("steps"),
                         "train_wall_s": round(float(meta.get("train_wall_s", 0.0)), 1),
                         "note": "one command: DAgger from the teacher, then MAPPO (train_wall_s: the MAPPO part)"}]

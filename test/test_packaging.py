@@ -10,6 +10,8 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from usv_formation.learn.evaluate import EPISODE_RECORDS, sidecar_summary
+
 REPO = Path(__file__).resolve().parents[1]
 
 # import name -> the rosdep key that provides it (ros/rosdistro rosdep/python.yaml, checked at
@@ -124,3 +126,13 @@ def test_shipped_models_match_their_sidecars():
         assert meta.get("reproduce") or meta.get("lineage"), f"{side.name} records no command that made it"
         if "sha256" in meta:
             assert meta["sha256"] == hashlib.sha256(w.read_bytes()).hexdigest(), f"{side.name}: sha256 is not {w.name}'s"
+        # every node reads its sidecar at start-up: evaluations are summaries, not episode lists
+        for key, block in meta.items():
+            for row in (block.get("per_obstacle_count") or {}).values() if isinstance(block, dict) else ():
+                assert not set(row) & set(EPISODE_RECORDS), f"{side.name}: {key} lists episodes"
+
+
+def test_sidecar_summary_drops_the_episode_records():
+    row = {"model": "m.pt", "policy": "mappo", "obstacles": 5, "success_rate": 0.5, "episode_outcomes": ["success"],
+           "episode_steps": [3], "failures": [{"kind": "timeout_unformed"}]}
+    assert sidecar_summary(row) == {"obstacles": 5, "success_rate": 0.5}

@@ -181,7 +181,7 @@ LEARNED_LEADERS = {"gppo": "gppo_leader.pt", "sac": "sac_leader.zip", "ddpg": "d
 
 
 def _cmd_evaluate(args) -> int:
-    from .learn.evaluate import FOLLOWER_POLICIES, evaluate_followers, evaluate_leader
+    from .learn.evaluate import FOLLOWER_POLICIES, evaluate_followers, evaluate_leader, sidecar_summary
 
     import torch
 
@@ -229,8 +229,7 @@ def _cmd_evaluate(args) -> int:
         meta[key] = {"command": "usv-formation " + " ".join(sys.argv[1:]) if argv_is_cli() else None,
                      "deterministic": True, "leader": None if alone else args.leader,
                      "code_version": code_version(),
-                     "per_obstacle_count": {str(r["obstacles"]): {k: v for k, v in r.items() if k not in ("model", "policy")}
-                                            for r in rows}}
+                     "per_obstacle_count": {str(r["obstacles"]): sidecar_summary(r) for r in rows}}
         side.write_text(json.dumps(meta, indent=2))
         print(f"recorded the evaluation in {side}")
     return 0

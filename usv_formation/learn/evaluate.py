@@ -78,6 +78,16 @@ def evaluate_leader(policy: str, *, model: str | None = None, obstacles: int = 1
 
 FOLLOWER_POLICIES = ("mha_mappo", "mappo", "forca", "fapf", "mpc")
 
+# per-episode records of an evaluation row: they belong in its --json output, not in a model's
+# sidecar, which every node reads at start-up (500 failure records a count made one ~1.2 MB)
+EPISODE_RECORDS = ("episode_outcomes", "episode_steps", "failures")
+
+
+def sidecar_summary(row: dict) -> dict:
+    """An evaluation row as a model's sidecar records it: without the model and policy (the
+    sidecar is the model's) and without :data:`EPISODE_RECORDS`."""
+    return {k: v for k, v in row.items() if k not in ("model", "policy") + EPISODE_RECORDS}
+
 FAILURE_KINDS = ("leader_collision", "follower_obstacle_slow", "follower_obstacle_underway",
                  "follower_follower", "timeout_leader_short", "timeout_unformed")
 
