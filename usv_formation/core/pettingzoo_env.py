@@ -1,6 +1,7 @@
 """The formation task as a PettingZoo Parallel environment (followers are the agents).
 
-Agents ``follower_1`` .. ``follower_F``; each observes only its own 36 features
+Agents ``follower_1`` .. ``follower_F``; each observes only its own features (36, or 70 with
+``features="lidar_orca_motion_fellows"``)
 (decentralised execution) and acts with ``Box(-1, 1, (2,))`` mapped as in
 :mod:`usv_formation.core.gym_env`. :meth:`state` gives the global state for a centralised
 critic. The leader is driven by the task's leader controller (LOS by default). All agents
@@ -16,24 +17,24 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from .gym_env import check_unit_action, unit_to_command
-from .tasks import FOLLOWER_OBS, FormationTask
+from .tasks import FormationTask
 
 
 class FormationParallelEnv(ParallelEnv):
     metadata = {"render_modes": [], "name": "usv_formation_v0"}
 
     def __init__(self, scenario: str = "random_arena", overrides=None, disturbance: str | None = None,
-                 leader_controller=None):
+                 leader_controller=None, features: str = "lidar_orca"):
         self.task = FormationTask(scenario, 1, overrides=overrides, auto_reset=False, disturbance=disturbance,
-                                  leader_controller=leader_controller)
+                                  leader_controller=leader_controller, features=features)
         self.possible_agents = [f"follower_{i + 1}" for i in range(self.task.n_followers)]
         self.agents = []
         self._rng = np.random.default_rng()
-        self.state_space = spaces.Box(-np.inf, np.inf, (FOLLOWER_OBS * self.task.n_followers,), np.float32)
+        self.state_space = spaces.Box(-np.inf, np.inf, (self.task.observation_size * self.task.n_followers,), np.float32)
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent):
-        return spaces.Box(-np.inf, np.inf, (FOLLOWER_OBS,), np.float32)
+        return spaces.Box(-np.inf, np.inf, (self.task.observation_size,), np.float32)
 
     @functools.lru_cache(maxsize=None)
     def action_space(self, agent):

@@ -35,7 +35,7 @@ from typing import Callable
 import numpy as np
 
 from .guidance import LOSLeader, wrap_angle
-from .observations import FOLLOWER_OBS, LEADER_OBS, FollowerFeatureConfig, follower_features, leader_features
+from .observations import FOLLOWER_OBS, LEADER_OBS, FollowerFeatureConfig, FollowerObservation, leader_features
 from .params import check_finite_array
 from .rewards import FollowerRewardParams, LeaderRewardParams, follower_reward, leader_reward, load_reward_params
 from .scenario import Scenario, load_scenario
@@ -143,14 +143,15 @@ class FormationTask(_Task):
     """Followers keeping formation behind a leader driven by ``leader_controller``.
 
     ``observations=False``: :meth:`reset` and :meth:`step` return ``None`` for the observation
-    (and no ``final_observation``) instead of building the 36 features, ORCA on every follower's
+    (and no ``final_observation``) instead of building the features (``features``: the set,
+    :data:`usv_formation.core.observations.FOLLOWER_FEATURE_SETS`), ORCA on every follower's
     lidar included, each step: for drivers that act on the senses themselves (the policy layer's
     followers, ``usv-formation evaluate``); :meth:`observe` still builds them on demand."""
 
     def __init__(self, scenario: str | Scenario = "random_arena", n_envs: int = 1, *, seed: int = 0,
                  overrides=None, reward_params: FollowerRewardParams | None = None, auto_reset: bool = True,
                  leader_controller: Callable[[World], np.ndarray] | None = None, disturbance: str | None = None,
-                 observations: bool = True):
+                 observations: bool = True, features: str = "lidar_orca"):
         sc = self._scenario(scenario, overrides)
         self.world = World(sc, n_envs, with_followers=True, seed=seed, disturbance=disturbance)
         self.rp = reward_params or load_reward_params()[1]
@@ -160,7 +161,9 @@ class FormationTask(_Task):
         self.returns = np.zeros((n_envs, self.n_followers))
         self.lengths = np.zeros(n_envs, dtype=np.int64)
         self.leader_reached = np.zeros(n_envs, dtype=bool)
-        self.feature_config = FollowerFeatureConfig.from_world(self.world, self.rp.emergency_distance)
+        self.feature_config = FollowerFeatureConfig.from_world(self.world, self.rp.emergency_distance,
+                                                               features=features)
+        self.follower_observation = FollowerObservation(self.feature_config)
         self.observations = bool(observations)
         self._update_reached()
 
@@ -168,9 +171,14 @@ class FormationTask(_Task):
         w = self.world
         self.leader_reached |= w.obs["leader_goal_distance"] < w.scenario.goal_radius
 
+    @property
+    def observation_size(self) -> int:
+        """Features per follower: 36, or 70 with ``features="lidar_orca_motion_fellows"``."""
+        return self.feature_config.size
+
     def observe(self) -> np.ndarray:
-        """(E, F, 36) follower features from the followers' senses (:mod:`usv_formation.core.observations`)."""
-        obs, self.last_scan_orca = follower_features(follower_senses(self.world), self.feature_config)
+        """(E, F, 36 or 70) follower features from the followers' senses (:mod:`usv_formation.core.observations`)."""
+        obs, self.last_scan_orca = self.follower_observation(follower_senses(self.world))
         return obs
 
     def state(self) -> np.ndarray:
@@ -185,6 +193,7 @@ class FormationTask(_Task):
         self.returns[m] = 0.0
         self.lengths[m] = 0
         self.leader_reached[m] = False
+        self.follower_observation.reset(env_mask)
         self._update_reached()
         return self.observe() if self.observations else None
 

@@ -1,7 +1,7 @@
 """MAPPO and MHA-MAPPO for the followers (paper Section 3.2.2).
 
 One actor, a GRU (hidden 128) shared by all followers, acts on each follower's own 36
-observations (decentralised execution). The critic is centralised during training: it
+observations (70 with ``features="lidar_orca_motion_fellows"``) (decentralised execution). The critic is centralised during training: it
 sees every follower's observation and gives one state value per follower, either from the
 concatenation of all observations (``critic="concat"``: MAPPO, Yu et al. 2021, the ablation)
 or by multi-head attention over the other followers' embeddings (``critic="mha"``: eqs. 8-12,
@@ -26,7 +26,8 @@ from torch import nn
 
 from ..core.gym_env import unit_to_command
 from ..core.rewards import load_reward_params
-from ..core.tasks import FOLLOWER_OBS, FormationTask
+from ..core.observations import follower_feature_size
+from ..core.tasks import FormationTask
 from ..policies.networks import GaussianGRUActor, make_critic
 from .ppo_losses import clipped_surrogate, clipped_value_loss, gae
 from .training import (PPOConfig, load_training_state, recent_episodes, save_training_state, sequence_chunks,
@@ -52,6 +53,7 @@ class MAPPOConfig(PPOConfig):
     teacher: str = "forca"  # the DAgger teacher (learn.imitation.TEACHERS): F-ORCA, or our model-predictive follower
     pretrain_steps: int = 128  # environment steps per DAgger iteration
     init_log_std: float = -1.0  # exploration noise of the actor at the start of MAPPO
+    features: str = "lidar_orca"  # the actor's feature set (core.observations.FOLLOWER_FEATURE_SETS)
 
     def validate(self) -> None:
         super().validate()
@@ -61,6 +63,7 @@ class MAPPOConfig(PPOConfig):
             raise ValueError(f"leader must be 'gppo' or 'los', got {self.leader!r}")
         if self.n_followers < 2:
             raise ValueError(f"n_followers must be >= 2 (a centralised critic over one follower is PPO), got {self.n_followers}")
+        follower_feature_size(self.features)
         from .imitation import TEACHERS
 
         if self.teacher not in TEACHERS:
@@ -84,7 +87,8 @@ def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True, ob
     _, fp = load_reward_params()
     fp = replace(fp, **cfg.reward_overrides)
     task = FormationTask(cfg.scenario, n_envs, seed=seed, reward_params=fp, auto_reset=auto_reset,
-                         overrides=formation_overrides(cfg), observations=observations, disturbance=disturbance)
+                         overrides=formation_overrides(cfg), observations=observations, disturbance=disturbance,
+                         features=getattr(cfg, "features", "lidar_orca"))
     if cfg.leader == "gppo":  # the trained leader driving the virtual leader (policies.leaders: speed, slow-down, hold)
         from ..policies import LeaderContext
         from ..policies.engine import EngineLeader
@@ -98,10 +102,10 @@ def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True, ob
 class FollowersModel(nn.Module):
     """Shared actor + centralised critic; the state_dict holds ``actor.*`` and ``critic.*``."""
 
-    def __init__(self, n_agents: int, critic: str, hidden: int = 128, heads: int = 4):
+    def __init__(self, n_agents: int, critic: str, hidden: int = 128, heads: int = 4, n_obs: int = 36):
         super().__init__()
-        self.actor = GaussianGRUActor(FOLLOWER_OBS, 2, hidden)
-        self.critic = make_critic(critic, FOLLOWER_OBS, n_agents, hidden, heads)
+        self.actor = GaussianGRUActor(n_obs, 2, hidden)
+        self.critic = make_critic(critic, n_obs, n_agents, hidden, heads)
 
 
 class MAPPOTrainer:
@@ -111,7 +115,8 @@ class MAPPOTrainer:
         torch.manual_seed(cfg.seed)
         self.task = make_formation_task(cfg, cfg.n_envs, cfg.seed)
         self.N = cfg.n_followers
-        self.model = FollowersModel(self.N, cfg.critic, cfg.hidden, cfg.heads)
+        self.n_obs = self.task.observation_size
+        self.model = FollowersModel(self.N, cfg.critic, cfg.hidden, cfg.heads, self.n_obs)
         with torch.no_grad():
             self.model.actor.log_std.fill_(cfg.init_log_std)
         self.pretrain_losses: list[float] = []
@@ -128,7 +133,7 @@ class MAPPOTrainer:
     @torch.no_grad()
     def collect(self):
         cfg, T, E, N, H = self.cfg, self.cfg.rollout_steps, self.cfg.n_envs, self.N, self.cfg.hidden
-        buf = {"obs": torch.zeros(T, E, N, FOLLOWER_OBS), "act": torch.zeros(T, E, N, 2), "logp": torch.zeros(T, E, N),
+        buf = {"obs": torch.zeros(T, E, N, self.n_obs), "act": torch.zeros(T, E, N, 2), "logp": torch.zeros(T, E, N),
                "val": torch.zeros(T, E, N), "rew": torch.zeros(T, E, N), "done": torch.zeros(T, E),
                "start": torch.zeros(T, E), "h": torch.zeros(T, E, N, H)}
         for t in range(T):
@@ -221,7 +226,8 @@ class MAPPOTrainer:
         path.parent.mkdir(parents=True, exist_ok=True)
         torch.save(self.model.state_dict(), path)
         sidecar = {"algorithm": self.cfg.algorithm,
-                   "observation": "FormationTask, per follower (36 features, see usv_formation/core/tasks.py)",
+                   "observation": f"FormationTask, per follower ({self.n_obs} features, the set {self.cfg.features!r}, see "
+                                  "usv_formation/core/observations.py)",
                    "action": "normalised [-1,1]^2 -> rudder +-20 deg, speed [0,5] m/s (gym_env.unit_to_command)",
                    "hidden": self.cfg.hidden, "config": asdict(self.cfg), "steps": self.steps,
                    "pretrain_mse": self.pretrain_losses, **(extra or {})}

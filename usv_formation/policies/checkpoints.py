@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from ..core.gym_env import unit_to_command
-from ..core.observations import FOLLOWER_OBS, LEADER_OBS
+from ..core.observations import LEADER_OBS, follower_feature_size
 from .networks import GaussianGRUActor, GRUActorCritic
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
@@ -131,7 +131,9 @@ class FollowerActorNet:
         meta = read_sidecar(path)
         self.meta = meta
         self.n_followers = int(n_followers if n_followers is not None else meta["config"]["n_followers"])
-        self.actor = GaussianGRUActor(FOLLOWER_OBS, 2, int(meta.get("hidden", 128)))
+        self.features = str((meta.get("config") or {}).get("features", "lidar_orca"))
+        self.n_obs = follower_feature_size(self.features)
+        self.actor = GaussianGRUActor(self.n_obs, 2, int(meta.get("hidden", 128)))
         state = torch.load(path, map_location="cpu", weights_only=True)
         self.actor.load_state_dict({k[len("actor."):]: v for k, v in state.items() if k.startswith("actor.")})
         self.actor.eval()
@@ -149,8 +151,8 @@ class FollowerActorNet:
 
     @torch.no_grad()
     def act_unit(self, obs: np.ndarray) -> np.ndarray:
-        """``obs`` (E, N, 36) -> normalised actions (E, N, 2)."""
-        o = torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(-1, FOLLOWER_OBS), dtype=INFERENCE_DTYPE)
+        """``obs`` (E, N, 36 or 70: the checkpoint's feature set) -> normalised actions (E, N, 2)."""
+        o = torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(-1, self.n_obs), dtype=INFERENCE_DTYPE)
         a, self.h = self.actor.act_deterministic(o, self.h, self.start)
         self.start = torch.zeros_like(self.start)
         return a.numpy().reshape(self.n_envs, self.n_followers, 2)

@@ -1,8 +1,10 @@
 """The learned followers: MHA-MAPPO's and MAPPO's shared actor acting on each follower's own senses.
 
-Decentralised execution: each follower's GRU actor sees only the 36 features that
-:func:`usv_formation.core.observations.follower_features` builds from its senses (own
-odometry, lidar and actual rudder, the leader's odometry; ORCA's v_new from the own lidar).
+Decentralised execution: each follower's GRU actor sees only the features that
+:class:`usv_formation.core.observations.FollowerObservation` builds from its senses, in the set
+its checkpoint was trained on: 36 (own odometry, lidar and actual rudder, the leader's odometry;
+ORCA's v_new from the own lidar), or 70 (those, each beam's range rate against the previous
+scan, and the two nearest fellows' shared states; such a model ``needs_fellows``).
 The centralised critic is for training only and is not loaded. Deterministic (the Gaussian's
 mean); the GRU memory is carried between steps and cleared per episode by :meth:`reset`.
 Actions map to rudder +-20 deg and speed [0, 5] m/s.
@@ -20,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.gym_env import unit_to_command
-from ..core.observations import FollowerFeatureConfig, follower_features
+from ..core.observations import FollowerFeatureConfig, FollowerObservation
 from ..core.params import ParameterError
 from ..core.rewards import load_reward_params
 from ..core.senses import FollowerSenses
@@ -77,19 +79,24 @@ class LearnedFollowerPolicy(FollowerPolicy):
         vp = ctx.vp
         self.features = FollowerFeatureConfig(ctx.offsets_d, ctx.offsets_theta, self.spacing, self.emergency_distance,
                                               ctx.fp, float(vp.action_speed_max), ctx.time_step, ctx.point_radius,
-                                              float(vp.rudder_max))
+                                              float(vp.rudder_max), self.net.features)
+        self.observe = FollowerObservation(self.features)
+        # a model trained on the fellows' shared states needs them: a node subscribes to their odometry
+        self.needs_fellows = self.features.needs_fellows
         self.rudder_limit, self.speed_limit = float(vp.action_rudder_max), float(vp.action_speed_max)
         self.last_observation: np.ndarray | None = None
         self.last_scan_orca = None
 
     def reset(self, env_mask=None) -> None:
         self.net.reset(env_mask)
+        self.observe.reset(env_mask)
 
     def observation(self, senses: FollowerSenses) -> np.ndarray:
-        """(E, F, 36) features of ``senses``; :class:`ValueError` if the rudder angle is missing or a feature is not finite."""
+        """(E, F, 36 or 70) features of ``senses`` (the model's feature set); :class:`ValueError` if the
+        rudder angle or, for a model that uses them, the fellows' states are missing, or a feature is not finite."""
         if not np.all(np.isfinite(senses.rudder)):
             raise ValueError("the learned follower needs its actual rudder angle (follower_<i>/joint_states)")
-        x, self.last_scan_orca = follower_features(senses, self.features)
+        x, self.last_scan_orca = self.observe(senses)
         if not np.all(np.isfinite(x)):  # a NaN would poison the GRU memory for good
             raise ValueError(f"non-finite follower observation {x[~np.isfinite(x)][:4].tolist()}...")
         self.last_observation = x
