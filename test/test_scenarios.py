@@ -122,3 +122,39 @@ def test_random_episode_is_seeded_and_obstacles_cross_the_path():
         inside = (along > 0) & (along < arena.start_goal_distance) & (np.abs(lateral) <= arena.lateral_spread + 1e-9)
         assert inside.any()
         assert np.hypot(x, y) > arena.spawn_clear_radius  # not on top of the start
+
+
+def test_gathering_episodes_start_the_followers_out_and_leave_the_other_draws_alone():
+    from dataclasses import replace
+
+    from usv_formation.core.formation import expected_positions
+    from usv_formation.core.scenario import sample_random_episodes
+    from usv_formation.core.world import World
+
+    sc = load_scenario("random_arena", {"n_dynamic_obstacles": 5, "gather_fraction": 0.5})
+    assert sc.random.gather_fraction == 0.5
+    with pytest.raises(ParameterError, match="gather_fraction"):
+        load_scenario("random_arena", {"gather_fraction": 1.5})
+    # the gathering draw comes last: every other draw is that of the arena without it
+    plain = sample_random_episodes(replace(sc.random, gather_fraction=0.0), np.random.default_rng(4), 64)
+    mixed = sample_random_episodes(sc.random, np.random.default_rng(4), 64)
+    g = mixed["gather"]
+    assert 10 < g.sum() < 54 and not plain["gather"].any()
+    np.testing.assert_array_equal(mixed["start"], plain["start"])
+    np.testing.assert_array_equal(mixed["moving_circles"], plain["moving_circles"])
+    np.testing.assert_array_equal(mixed["goal"][~g], plain["goal"][~g])
+    np.testing.assert_array_equal(mixed["goal"][g], mixed["start"][g, :2])  # the leader starts at its goal
+    # in the world: the followers of a gathering start 40-90 m out, near their places' bearings,
+    # heading back within 45 deg; the others start at their places
+    w = World(sc, 32, seed=2)
+    gather = np.hypot(*(w.goal - w.start[:, :2]).T) < 1e-9
+    assert gather.any() and (~gather).any()
+    rel = w.vessels.eta[:, 1:, :2] - w.start[:, None, :2]
+    dist = np.hypot(rel[..., 0], rel[..., 1])
+    assert np.all((dist[gather] >= 40.0) & (dist[gather] <= 90.0))
+    place = expected_positions(w.start[:, :2], w.start[:, 2], sc.offsets_d, sc.offsets_theta) - w.start[:, None, :2]
+    off = np.angle(np.exp(1j * (np.arctan2(rel[..., 1], rel[..., 0]) - np.arctan2(place[..., 1], place[..., 0]))))
+    assert np.all(np.abs(off[gather]) <= math.radians(20.0) + 1e-9)
+    back = np.angle(np.exp(1j * (w.vessels.eta[..., 1:, 2] - np.arctan2(-rel[..., 1], -rel[..., 0]))))
+    assert np.all(np.abs(back[gather]) <= math.radians(45.0) + 1e-9)
+    assert np.all(np.hypot(*(rel - place)[~gather].transpose(2, 0, 1)) < 5.0)

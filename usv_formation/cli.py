@@ -147,7 +147,8 @@ def _cmd_train(args) -> int:
                           n_envs=args.envs or 64, total_steps=args.steps, seed=args.seed, actor_lr=args.lr,
                           critic_lr=args.lr, pretrain_iterations=args.pretrain, entropy_coef=args.entropy,
                           teacher=args.teacher, pretrain_steps=args.pretrain_steps,
-                          gamma=args.gamma, lr_schedule=args.lr_schedule, features=args.features)
+                          gamma=args.gamma, lr_schedule=args.lr_schedule, features=args.features,
+                          gather_fraction=args.gather_fraction)
         trainer = MAPPOTrainer(cfg)
         out = args.out or f"out/{args.algorithm}_{args.followers}_followers.pt"
     if args.resume:
@@ -415,6 +416,9 @@ def main(argv=None) -> int:
     t.add_argument("--teacher", choices=["forca", "mpc"], default="forca",
                    help="followers: the DAgger teacher, F-ORCA (the paper's) or our model-predictive follower")
     t.add_argument("--pretrain-steps", type=int, default=128, help="followers: environment steps per DAgger iteration")
+    t.add_argument("--gather-fraction", type=float, default=0.0,
+                   help="followers: share of training episodes that are gatherings (the leader holds at its start, "
+                        "the followers start 40-90 m out and must park; Fig. 10's task)")
     t.add_argument("--features", choices=["lidar_orca", "lidar_orca_motion_fellows"], default="lidar_orca",
                    help="followers: the actor's features, the 36 of lidar, place and ORCA, or those with each beam's "
                         "range rate and the two nearest fellows' shared states (70; docs/followers.md)")

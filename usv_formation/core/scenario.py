@@ -76,6 +76,10 @@ class RandomArena:
     lateral_spread: float = 40.0
     nominal_speed: float = 4.0
     spawn_clear_radius: float = 30.0
+    # share of episodes that are a gathering (Fig. 10's task in the arena): the leader starts at
+    # its goal and holds, the followers start 40-90 m out at random headings and must come in
+    # and park; 0 in the shipped scenario, a training option (docs/followers.md)
+    gather_fraction: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -278,6 +282,7 @@ def parse_scenario(sc: Mapping[str, Any], source: str = "") -> Scenario:
             lateral_spread=get_float(ra, "lateral_spread", where=rw, low=0.0, default=40.0),
             nominal_speed=get_float(ra, "nominal_speed", where=rw, low=0.1, high=5.0, default=4.0),
             spawn_clear_radius=get_float(ra, "spawn_clear_radius", where=rw, low=0.0, default=30.0),
+            gather_fraction=get_float(ra, "gather_fraction", where=rw, low=0.0, high=1.0, default=0.0),
         )
     return Scenario(
         name=name, kind=kind, description=str(sc.get("description", "")), duration=duration,
@@ -292,11 +297,13 @@ def parse_scenario(sc: Mapping[str, Any], source: str = "") -> Scenario:
 def sample_random_episodes(arena: RandomArena, rng: np.random.Generator, n_episodes: int) -> dict[str, np.ndarray]:
     """Draw ``n_episodes`` random-arena episodes at once.
 
-    Returns ``start`` (n, 3) poses, ``goal`` (n, 2) and ``moving_circles`` (n, N, 5) rows
-    [x, y, r, vx, vy]. The start sits at the origin heading toward the goal (within +-30 deg),
-    so that episodes differ in geometry, not in an arbitrary world offset. Obstacles that
-    would start within ``spawn_clear_radius`` (plus their radius) of the start or the goal are
-    redrawn.
+    Returns ``start`` (n, 3) poses, ``goal`` (n, 2), ``moving_circles`` (n, N, 5) rows
+    [x, y, r, vx, vy] and ``gather`` (n,), true for a gathering episode (``gather_fraction``):
+    its goal is its start, the obstacles are drawn as for the others. The start sits at the
+    origin heading toward the goal (within +-30 deg), so that episodes differ in geometry, not
+    in an arbitrary world offset. Obstacles that would start within ``spawn_clear_radius``
+    (plus their radius) of the start or the goal are redrawn. With ``gather_fraction`` 0 the
+    draws are those of a scenario without it.
     """
     n_ep, N, D = int(n_episodes), arena.n_dynamic_obstacles, arena.start_goal_distance
     direction = rng.uniform(-math.pi, math.pi, n_ep)
@@ -325,7 +332,11 @@ def sample_random_episodes(arena: RandomArena, rng: np.random.Generator, n_episo
         todo[e[bad], k[bad]] = True
         if not bad.any():
             break
-    return {"start": start, "goal": goal, "moving_circles": obstacles}
+    gather = np.zeros(n_ep, dtype=bool)
+    if arena.gather_fraction > 0:  # drawn last: the other draws stay those of a scenario without it
+        gather = rng.random(n_ep) < arena.gather_fraction
+        goal = np.where(gather[:, None], start[:, :2], goal)
+    return {"start": start, "goal": goal, "moving_circles": obstacles, "gather": gather}
 
 
 def sample_random_episode(arena: RandomArena, rng: np.random.Generator) -> dict[str, np.ndarray]:

@@ -54,6 +54,7 @@ class MAPPOConfig(PPOConfig):
     pretrain_steps: int = 128  # environment steps per DAgger iteration
     init_log_std: float = -1.0  # exploration noise of the actor at the start of MAPPO
     features: str = "lidar_orca"  # the actor's feature set (core.observations.FOLLOWER_FEATURE_SETS)
+    gather_fraction: float = 0.0  # share of random-arena episodes that are gatherings (core.scenario.RandomArena)
 
     def validate(self) -> None:
         super().validate()
@@ -64,6 +65,8 @@ class MAPPOConfig(PPOConfig):
         if self.n_followers < 2:
             raise ValueError(f"n_followers must be >= 2 (a centralised critic over one follower is PPO), got {self.n_followers}")
         follower_feature_size(self.features)
+        if not (0.0 <= self.gather_fraction <= 1.0):
+            raise ValueError(f"gather_fraction must be in [0, 1], got {self.gather_fraction!r}")
         from .imitation import TEACHERS
 
         if self.teacher not in TEACHERS:
@@ -78,8 +81,11 @@ class MAPPOConfig(PPOConfig):
 
 
 def formation_overrides(cfg) -> dict:
-    return {"n_dynamic_obstacles": cfg.n_dynamic_obstacles,
-            "formation": {"layout": cfg.layout, "n_followers": cfg.n_followers, "spacing": cfg.spacing}}
+    out = {"n_dynamic_obstacles": cfg.n_dynamic_obstacles,
+           "formation": {"layout": cfg.layout, "n_followers": cfg.n_followers, "spacing": cfg.spacing}}
+    if getattr(cfg, "gather_fraction", 0.0) > 0:  # training only; evaluation draws the arena as shipped
+        out["gather_fraction"] = float(cfg.gather_fraction)
+    return out
 
 
 def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True, observations: bool = True,
