@@ -2,6 +2,11 @@
 
     python scripts/ship_follower_models.py ALGORITHM TRAIN_DIR [EVAL_DIR]
     python scripts/ship_follower_models.py --one-command ALGORITHM FOLLOWERS RUN.pt [EVAL.json]
+    python scripts/ship_follower_models.py --stages ALGORITHM FOLLOWERS EVAL.json STAGE1.pt ... STAGEk.pt
+
+The third form ships the last of a chain of ``usv-formation train followers`` runs, each one
+``--resume`` of (a copy of) the one before: its lineage is every run's own command, steps and
+wall time, read from each run's sidecar.
 
 The second form ships one model that one ``usv-formation train followers`` command made (e.g.
 the DAgger from the MPC teacher and MAPPO in one run): its lineage is that command, read from
@@ -113,8 +118,11 @@ def _copy_in(algo: str, n: int, src: Path) -> tuple[Path, dict]:
     if src.with_suffix(".history.json").exists():
         shutil.copyfile(src.with_suffix(".history.json"), dst.with_suffix(".history.json"))
     meta = json.loads(src.with_suffix(".json").read_text())
-    meta["observation"] = ("36 features per follower from its senses only (usv_formation/core/observations.py; "
-                           "ORCA's v_new from the own lidar returns, core/scan_orca.py)")
+    features = (meta.get("config") or {}).get("features", "lidar_orca")
+    size = {"lidar_orca": 36, "lidar_orca_motion_fellows": 70}[features]
+    meta["observation"] = (f"{size} features per follower ({features!r}) from its senses only "
+                           "(usv_formation/core/observations.py; ORCA's v_new from the own lidar returns, "
+                           "core/scan_orca.py)")
     meta["sha256"] = sha256(dst)
     return dst, meta
 
@@ -135,7 +143,35 @@ def ship_one(algo: str, n: int, src: Path, ev: Path | None) -> None:
     print(f"shipped {dst} ({meta['sha256'][:12]})")
 
 
+def ship_stages(algo: str, n: int, ev: Path, runs: list[Path]) -> None:
+    sides = [json.loads(r.with_suffix(".json").read_text()) for r in runs]
+    lineage, s0, w0 = [], 0, 0.0
+    for k, (r, side) in enumerate(zip(runs, sides), start=1):
+        if not side.get("reproduce"):
+            raise SystemExit(f"{r.with_suffix('.json')} records no 'reproduce' command: it was not made by the CLI")
+        if side["steps"] <= s0:
+            raise SystemExit(f"{r}: {side['steps']} steps, not more than the stage before ({s0}): not its resume")
+        c = side["config"]
+        lineage.append({"stage": k, "command": side["reproduce"], "steps": side["steps"] - s0,
+                        "train_wall_s": round(float(side["train_wall_s"]) - w0, 1),
+                        "obstacles": c["n_dynamic_obstacles"], "actor_lr": c["actor_lr"],
+                        "gather_fraction": c.get("gather_fraction", 0.0),
+                        "note": ("DAgger from the teacher, then MAPPO (train_wall_s: the MAPPO part)" if k == 1 else
+                                 "resumed (weights, optimiser, counters) from a copy of the stage before")})
+        s0, w0 = side["steps"], float(side["train_wall_s"])
+    dst, meta = _copy_in(algo, n, runs[-1])
+    meta["lineage"] = lineage
+    for k in [k for k in meta if k.startswith("evaluation_")]:
+        meta.pop(k)
+    meta[f"evaluation_{n}_followers"] = _evaluation(algo, n, runs[-1], ev, meta["sha256"])
+    dst.with_suffix(".json").write_text(json.dumps(meta, indent=2))
+    print(f"shipped {dst} ({meta['sha256'][:12]}), {len(lineage)} stages")
+
+
 if __name__ == "__main__":
+    if len(sys.argv) >= 7 and sys.argv[1] == "--stages" and sys.argv[2] in ("mha_mappo", "mappo"):
+        ship_stages(sys.argv[2], int(sys.argv[3]), Path(sys.argv[4]), [Path(a) for a in sys.argv[5:]])
+        raise SystemExit(0)
     if len(sys.argv) >= 5 and sys.argv[1] == "--one-command" and sys.argv[2] in ("mha_mappo", "mappo"):
         ship_one(sys.argv[2], int(sys.argv[3]), Path(sys.argv[4]), Path(sys.argv[5]) if len(sys.argv) > 5 else None)
         raise SystemExit(0)
