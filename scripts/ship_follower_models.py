@@ -33,6 +33,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from usv_formation.core.observations import follower_feature_size  # noqa: E402
 from usv_formation.learn.evaluate import sidecar_summary  # noqa: E402
 MODELS = ROOT / "usv_formation" / "models"
 STAGES_6 = [
@@ -119,8 +120,7 @@ def _copy_in(algo: str, n: int, src: Path) -> tuple[Path, dict]:
         shutil.copyfile(src.with_suffix(".history.json"), dst.with_suffix(".history.json"))
     meta = json.loads(src.with_suffix(".json").read_text())
     features = (meta.get("config") or {}).get("features", "lidar_orca")
-    size = {"lidar_orca": 36, "lidar_orca_motion_fellows": 70}[features]
-    meta["observation"] = (f"{size} features per follower ({features!r}) from its senses only "
+    meta["observation"] = (f"{follower_feature_size(features)} features per follower ({features!r}) from its senses only "
                            "(usv_formation/core/observations.py; ORCA's v_new from the own lidar returns, "
                            "core/scan_orca.py)")
     meta["sha256"] = sha256(dst)

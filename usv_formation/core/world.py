@@ -192,25 +192,25 @@ class World:
                 eta[idx, 1:, :2] = exp + jitter[..., :2]
                 eta[idx, 1:, 2] = start[:, None, 2] + 0.1 * jitter[..., 2]
                 if sc.random is not None and sc.random.gather_fraction > 0:
-                    eta[idx[gather], 1:] = self._gathering_starts(start[gather], rngs, gather)
+                    eta[idx[gather], 1:] = self._gathering_starts(start[gather], exp[gather], rngs, gather)
         self.t[idx] = 0.0
         self.active[idx] = True
         self.vessels.reset(eta, env_mask=mask)
         self._move_ships()
         self.sense(None if idx.size == E or not self.obs else idx)
 
-    def _gathering_starts(self, start: np.ndarray, rngs: list, gather: np.ndarray) -> np.ndarray:
-        """(g, F, 3) follower poses of gathering episodes: each 40-90 m from the leader, within
-        20 deg of its place's bearing, heading back toward the leader within 45 deg (Fig. 10's
-        starts are like this)."""
-        sc, F = self.scenario, self.n_followers
+    def _gathering_starts(self, start: np.ndarray, places: np.ndarray, rngs: list, gather: np.ndarray) -> np.ndarray:
+        """(g, F, 3) follower poses of gathering episodes (leader poses ``start``, the followers'
+        places ``places`` (g, F, 2)): each 40-90 m from the leader, within 20 deg of its place's
+        bearing, heading back toward the leader within 45 deg (Fig. 10's starts are like this)."""
+        F = self.n_followers
         if len(rngs) == 1:
             u = rngs[0].random((len(start), F, 3))
         else:
             u = np.stack([rngs[k].random((F, 3)) for k in np.flatnonzero(gather)]) if gather.any() \
                 else np.zeros((0, F, 3))
         # the place's bearing from the leader, in the map frame
-        place = fm.expected_positions(start[:, :2], start[:, 2], sc.offsets_d, sc.offsets_theta) - start[:, None, :2]
+        place = places - start[:, None, :2]
         bearing = np.arctan2(place[..., 1], place[..., 0]) + np.radians(20.0) * (2 * u[..., 0] - 1)
         dist = 40.0 + 50.0 * u[..., 1]
         out = np.empty((len(start), F, 3))

@@ -80,7 +80,7 @@ class LearnedFollowerPolicy(FollowerPolicy):
         self.features = FollowerFeatureConfig(ctx.offsets_d, ctx.offsets_theta, self.spacing, self.emergency_distance,
                                               ctx.fp, float(vp.action_speed_max), ctx.time_step, ctx.point_radius,
                                               float(vp.rudder_max), self.net.features)
-        self.observe = FollowerObservation(self.features)
+        self.follower_observation = FollowerObservation(self.features)
         # a model trained on the fellows' shared states needs them: a node subscribes to their odometry
         self.needs_fellows = self.features.needs_fellows
         self.rudder_limit, self.speed_limit = float(vp.action_rudder_max), float(vp.action_speed_max)
@@ -89,14 +89,14 @@ class LearnedFollowerPolicy(FollowerPolicy):
 
     def reset(self, env_mask=None) -> None:
         self.net.reset(env_mask)
-        self.observe.reset(env_mask)
+        self.follower_observation.reset(env_mask)
 
     def observation(self, senses: FollowerSenses) -> np.ndarray:
         """(E, F, 36 or 70) features of ``senses`` (the model's feature set); :class:`ValueError` if the
         rudder angle or, for a model that uses them, the fellows' states are missing, or a feature is not finite."""
         if not np.all(np.isfinite(senses.rudder)):
             raise ValueError("the learned follower needs its actual rudder angle (follower_<i>/joint_states)")
-        x, self.last_scan_orca = self.observe(senses)
+        x, self.last_scan_orca = self.follower_observation(senses)
         if not np.all(np.isfinite(x)):  # a NaN would poison the GRU memory for good
             raise ValueError(f"non-finite follower observation {x[~np.isfinite(x)][:4].tolist()}...")
         self.last_observation = x
