@@ -23,7 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from usv_formation.learn.evaluate import FAILURE_KINDS, FOLLOWER_POLICIES, evaluate_followers  # noqa: E402
 
 
-def table(res: dict) -> dict:
+def table(res: dict, max_error: float = 2.0, emergency_distance: float = 20.7) -> dict:
+    """Rates per failure kind; ``max_error`` d_e^2 and ``emergency_distance`` S_2 (Table 1) for the
+    out-of-place followers of the timeouts."""
     n = res["episodes"]
     fails = res["failures"]
     rows = {}
@@ -34,6 +36,15 @@ def table(res: dict) -> dict:
             row["worst_error_m_median"] = float(np.median([f["worst_error_m"] for f in fk]))
             row["worst_speed_mps_median"] = float(np.median([f["worst_speed_mps"] for f in fk]))
             row["leader_goal_distance_m_median"] = float(np.median([f["leader_goal_distance_m"] for f in fk]))
+            # every follower out of place at the end (not just the worst): how near an obstacle it
+            # waits; inside S_2 eqs. 18 and 21 pay it nothing either way, outside it eq. 18 costs -10
+            out = [(c, v) for f in fk for e, v, c in zip(f["follower_error_m"], f["follower_speed_mps"],
+                                                       f.get("follower_clearance_m", [])) if e >= max_error]
+            if out:
+                row["unformed_followers"] = len(out)
+                row["unformed_within_S2_share"] = float(np.mean([c < emergency_distance for c, _ in out]))
+                row["unformed_clearance_m_median"] = float(np.median([c for c, _ in out]))
+                row["unformed_speed_mps_median"] = float(np.median([v for _, v in out]))
         elif fk:
             row["speed_mps_median"] = float(np.median([f["speed_mps"] for f in fk]))
             row["step_median"] = float(np.median([f["step"] for f in fk]))
@@ -62,13 +73,16 @@ def main(argv=None) -> int:
         from usv_formation.policies.checkpoints import shipped_model
 
         model = str(shipped_model(f"{a.policy}_{a.followers}_followers.pt"))
+    from usv_formation.core.rewards import load_reward_params
+
+    rp = load_reward_params()[1]
     out = {"command": " ".join(["python", "bench/follower_failures.py"] + list(argv if argv is not None else sys.argv[1:])),
            "cells": []}
     for n_obs in [int(x) for x in a.obstacles.split(",")]:
         res = evaluate_followers(a.policy, model=model, n_followers=a.followers, obstacles=n_obs, episodes=a.episodes,
                                  seed=a.seed, leader=a.leader, leader_model=a.leader_model, slow_speed=a.slow_speed,
                                  disturbance=a.disturbance)
-        rows = table(res)
+        rows = table(res, rp.max_error, rp.emergency_distance)
         print(f"\n{a.policy}, {a.followers} followers, {n_obs} obstacles, {res['disturbance']}, {a.episodes} episodes from seed {a.seed}: "
               f"success {res['success_rate']:.3f}")
         print(f"  {'kind':28s} {'rate':>6s}  details")

@@ -36,3 +36,4 @@
         lambda_c: 1.04           # Table 1
         proximity_form: paper    # eq. 22 as printed; "shaped" = -lambda_c (S_2 - d_m)
         collision_reward: -1000.0  # eq. 22
+        success_reward: 0.0      # ours, not the paper's: paid to every follower when the formation succeeds

@@ -3,6 +3,12 @@
     python scripts/ship_follower_models.py ALGORITHM TRAIN_DIR [EVAL_DIR]
     python scripts/ship_follower_models.py --one-command ALGORITHM FOLLOWERS RUN.pt [EVAL.json]
     python scripts/ship_follower_models.py --stages ALGORITHM FOLLOWERS EVAL.json STAGE1.pt ... STAGEk.pt
+    python scripts/ship_follower_models.py --on-shipped ALGORITHM FOLLOWERS EVAL.json RUN1.pt ... RUNk.pt
+
+The fourth form ships runs that go on from the model shipped now: RUN1 is a ``--init`` of the
+shipped weights (actor and critic, a fresh optimiser and counters), each later run a
+``--resume`` of a copy of the one before. The lineage is the shipped one (with the sha256 of
+the weights RUN1 started from) followed by the new runs.
 
 The third form ships the last of a chain of ``usv-formation train followers`` runs, each one
 ``--resume`` of (a copy of) the one before: its lineage is every run's own command, steps and
@@ -143,21 +149,36 @@ def ship_one(algo: str, n: int, src: Path, ev: Path | None) -> None:
     print(f"shipped {dst} ({meta['sha256'][:12]})")
 
 
-def ship_stages(algo: str, n: int, ev: Path, runs: list[Path]) -> None:
+def ship_stages(algo: str, n: int, ev: Path, runs: list[Path], on_shipped: bool = False) -> None:
     sides = [json.loads(r.with_suffix(".json").read_text()) for r in runs]
     lineage, s0, w0 = [], 0, 0.0
-    for k, (r, side) in enumerate(zip(runs, sides), start=1):
+    base_note = ""
+    if on_shipped:  # read the shipped model's lineage before the copy replaces it
+        shipped = MODELS / f"{algo}_{n}_followers.pt"
+        base = json.loads(shipped.with_suffix(".json").read_text())
+        if sha256(shipped) != base.get("sha256"):
+            raise SystemExit(f"{shipped} is not the weights its sidecar records")
+        if f"--init {shipped.relative_to(ROOT)}" not in (sides[0].get("reproduce") or ""):
+            raise SystemExit(f"{runs[0]} was not started with --init {shipped.relative_to(ROOT)}")
+        lineage = list(base["lineage"])
+        base_note = (f"fine-tuned (--init) from the model shipped before it (sha256 {base['sha256']}, the stages above): "
+                     "its actor and critic, a fresh optimiser and counters")
+    for k, (r, side) in enumerate(zip(runs, sides), start=len(lineage) + 1):
         if not side.get("reproduce"):
             raise SystemExit(f"{r.with_suffix('.json')} records no 'reproduce' command: it was not made by the CLI")
         if side["steps"] <= s0:
             raise SystemExit(f"{r}: {side['steps']} steps, not more than the stage before ({s0}): not its resume")
         c = side["config"]
+        first = r == runs[0]
+        note = (base_note if first and on_shipped else
+                "DAgger from the teacher, then MAPPO (train_wall_s: the MAPPO part)" if first else
+                "resumed (weights, optimiser, counters) from a copy of the stage before")
         lineage.append({"stage": k, "command": side["reproduce"], "steps": side["steps"] - s0,
                         "train_wall_s": round(float(side["train_wall_s"]) - w0, 1),
                         "obstacles": c["n_dynamic_obstacles"], "actor_lr": c["actor_lr"],
-                        "gather_fraction": c.get("gather_fraction", 0.0),
-                        "note": ("DAgger from the teacher, then MAPPO (train_wall_s: the MAPPO part)" if k == 1 else
-                                 "resumed (weights, optimiser, counters) from a copy of the stage before")})
+                        "gather_fraction": c.get("gather_fraction", 0.0), "gamma": c["gamma"],
+                        "reward_overrides": c.get("reward_overrides", {}),
+                        "bootstrap_timeouts": c.get("bootstrap_timeouts", False), "note": note})
         s0, w0 = side["steps"], float(side["train_wall_s"])
     dst, meta = _copy_in(algo, n, runs[-1])
     meta["lineage"] = lineage
@@ -171,6 +192,9 @@ def ship_stages(algo: str, n: int, ev: Path, runs: list[Path]) -> None:
 if __name__ == "__main__":
     if len(sys.argv) >= 7 and sys.argv[1] == "--stages" and sys.argv[2] in ("mha_mappo", "mappo"):
         ship_stages(sys.argv[2], int(sys.argv[3]), Path(sys.argv[4]), [Path(a) for a in sys.argv[5:]])
+        raise SystemExit(0)
+    if len(sys.argv) >= 6 and sys.argv[1] == "--on-shipped" and sys.argv[2] in ("mha_mappo", "mappo"):
+        ship_stages(sys.argv[2], int(sys.argv[3]), Path(sys.argv[4]), [Path(a) for a in sys.argv[5:]], on_shipped=True)
         raise SystemExit(0)
     if len(sys.argv) >= 5 and sys.argv[1] == "--one-command" and sys.argv[2] in ("mha_mappo", "mappo"):
         ship_one(sys.argv[2], int(sys.argv[3]), Path(sys.argv[4]), Path(sys.argv[5]) if len(sys.argv) > 5 else None)

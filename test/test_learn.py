@@ -343,3 +343,37 @@ def test_a_still_leader_runs_across_a_thing_closing_on_it():
     run = cmds[1:1 + int(EVADE_RUN_S / 0.5), 0]
     assert np.all(run[:, 1] == pol.hold_evade_speed)
     assert np.all(run[:, 0] < 0)  # to starboard, towards -90 deg
+
+
+def test_a_time_limit_cut_is_bootstrapped_with_the_critics_value_only_when_asked():
+    """``bootstrap_timeouts``: at a step the time limit cuts (truncated, not terminated), the
+    scaled reward gains gamma V(final observation); every other step's reward is unchanged."""
+    from dataclasses import replace
+
+    runs = []
+    for boot in (False, True):
+        tr = MAPPOTrainer(small_cfg(bootstrap_timeouts=boot, gamma=0.9))
+        w = tr.task.world
+        w.scenario = replace(w.scenario, duration=3.0)  # cut after 6 of the rollout's 16 steps
+        steps = []
+        step = tr.task.step
+
+        def spy(a, step=step, steps=steps):
+            out = step(a)
+            steps.append(out)
+            return out
+
+        tr.task.step = spy
+        runs.append((tr, tr.collect(), steps))
+    (_, plain, _), (tr, boot, steps) = runs
+    n_cut = 0
+    for t, (_, _, term, trunc, info) in enumerate(steps):
+        cut = trunc & ~term
+        expected = plain["rew"][t].clone()
+        if cut.any():
+            with torch.no_grad():
+                v = tr.model.critic(torch.as_tensor(info["final_observation"][cut]))
+            expected[torch.as_tensor(cut)] += 0.9 * v
+            n_cut += int(cut.sum())
+        torch.testing.assert_close(boot["rew"][t], expected)
+    assert n_cut >= 2  # the test saw cuts

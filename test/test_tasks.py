@@ -148,3 +148,50 @@ def test_follower_reward_ignores_fellow_usvs_for_the_emergency_distance():
     assert close.sum() >= 6
     assert np.all(info["reward_terms"]["collision"] == 0.0)  # no proximity penalty from the neighbours
     assert np.all(info["reward_terms"]["formation"][close] != 0.0)  # eq. 18 is active for them
+
+
+def test_the_success_reward_is_paid_to_every_follower_in_the_step_the_formation_succeeds():
+    """``success_reward`` (ours, 0 by default): two identical triangle runs differ only in the
+    success step, by the bonus, for each of the three followers."""
+    from dataclasses import replace
+
+    from usv_formation.core.rewards import load_reward_params
+
+    rp = load_reward_params()[1]
+    assert rp.success_reward == 0.0
+    tasks = [FormationTask("triangle_static", 1, auto_reset=False, reward_params=replace(rp, success_reward=b))
+             for b in (0.0, 250.0)]
+    ctrls = [engine_followers("forca", t.world) for t in tasks]
+    for _ in range(600):
+        (_, r0, term, trunc, info0), (_, r1, _, _, info1) = (t.step(c()) for t, c in zip(tasks, ctrls))
+        if info0["success"][0]:
+            np.testing.assert_allclose(r1 - r0, 250.0)
+            np.testing.assert_allclose(info1["reward_terms"]["success"], 250.0)
+            break
+        np.testing.assert_array_equal(r0, r1)
+        assert not (term[0] or trunc[0]), info0
+    else:
+        raise AssertionError("the triangle did not form in 300 s")
+
+
+def test_a_success_hold_ends_the_episode_only_after_the_formation_stayed_formed_that_long():
+    """``success_hold_s`` (a training option): the same triangle run succeeds 5 s (10 steps)
+    later than without it, and every step in between had the formation formed."""
+    runs = []
+    for hold in (0.0, 5.0):
+        task = FormationTask("triangle_static", 1, auto_reset=False, success_hold_s=hold)
+        ctrl = engine_followers("forca", task.world)
+        errs = []
+        for k in range(700):
+            _, _, term, trunc, info = task.step(ctrl())
+            errs.append(task.world.obs["follower_error"][0].max())
+            if term[0] or trunc[0]:
+                break
+        assert info["success"][0], info
+        runs.append((k, errs))
+    (k0, errs0), (k1, errs1) = runs
+    assert k1 == k0 + 10
+    np.testing.assert_array_equal(errs1[:k0 + 1], errs0)  # the same run up to the first success
+    assert max(errs1[k0:]) < 2.0  # formed (d_e^2) all the while
+    with pytest.raises(ValueError, match="success_hold_s"):
+        FormationTask("triangle_static", 1, success_hold_s=-1.0)

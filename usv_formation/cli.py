@@ -148,7 +148,10 @@ def _cmd_train(args) -> int:
                           critic_lr=args.lr, pretrain_iterations=args.pretrain, entropy_coef=args.entropy,
                           teacher=args.teacher, pretrain_steps=args.pretrain_steps,
                           gamma=args.gamma, lr_schedule=args.lr_schedule, features=args.features,
-                          gather_fraction=args.gather_fraction)
+                          gather_fraction=args.gather_fraction, bootstrap_timeouts=args.bootstrap_timeouts,
+                          success_hold_s=args.success_hold)
+        if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
+            cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
         trainer = MAPPOTrainer(cfg)
         out = args.out or f"out/{args.algorithm}_{args.followers}_followers.pt"
     if args.resume:
@@ -157,6 +160,11 @@ def _cmd_train(args) -> int:
         state = torch.load(args.init, map_location="cpu", weights_only=True)
         if args.who == "followers":  # the actor is shared and independent of the number of followers
             trainer.model.actor.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("actor.")})
+            critic = {k[7:]: v for k, v in state.items() if k.startswith("critic.")}
+            own = trainer.model.critic.state_dict()
+            if critic.keys() == own.keys() and all(critic[k].shape == own[k].shape for k in own):
+                # the same critic (kind, followers, features): fine-tuning starts from its values too
+                trainer.model.critic.load_state_dict(critic)
             trainer.cfg.pretrain_iterations = 0
         else:
             trainer.model.load_state_dict(state)
@@ -423,6 +431,13 @@ def main(argv=None) -> int:
                    help="followers: the actor's features, the 36 of lidar, place and ORCA, or those with each beam's "
                         "range rate and the two nearest fellows' shared states (70; docs/followers.md)")
     t.add_argument("--entropy", type=float, default=0.0, help="followers: entropy bonus (eq. 15's alpha)")
+    t.add_argument("--success-reward", type=float, default=0.0,
+                   help="followers: reward paid to every follower when the formation succeeds (ours; 0: the paper's eqs. 18-23 alone)")
+    t.add_argument("--success-hold", type=float, default=0.0,
+                   help="followers: seconds the formation must stay formed before a training episode ends as a "
+                        "success (0: the moment it forms, as evaluation counts it)")
+    t.add_argument("--bootstrap-timeouts", action="store_true",
+                   help="followers: bootstrap an episode cut by the time limit with the critic's value instead of counting it as an end")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--safety-form", choices=["paper", "shaped"], default="shaped")
     t.add_argument("--safety-weight", type=float, default=0.01)
@@ -433,7 +448,7 @@ def main(argv=None) -> int:
                    help="constant, or linear from --lr to 0 at --steps")
     t.add_argument("--gamma", type=float, default=0.95,
                    help="G-PPO / MAPPO discount factor (Table 1: 0.95, a 10 s horizon at the 0.5 s control period)")
-    t.add_argument("--init", default=None, help="start from this model's weights (fine-tuning)")
+    t.add_argument("--init", default=None, help="start from this model's weights (fine-tuning; followers: the actor, and the critic where it fits)")
     t.add_argument("--resume", default=None, help="continue a run from its checkpoint (needs its .train_state.pt)")
     t.add_argument("--tensorboard", default=None, help="TensorBoard log directory (default: next to --out)")
     t.add_argument("--out", default=None, help="checkpoint path (default out/<algorithm>...pt)")

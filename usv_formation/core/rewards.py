@@ -65,6 +65,11 @@ class FollowerRewardParams:
     lambda_c: float = 1.04
     proximity_form: str = "paper"
     collision_reward: float = -1000.0
+    # ours, not the paper's (0 there): paid to every follower in the step the formation succeeds
+    # (the leader home, every follower within d_e^2). Eqs. 18-23 reward each follower on its own;
+    # nothing pays for the joint end, and the success that ends the episode also ends the
+    # in-place followers' +4 a step (docs/followers.md, "A longer horizon and a reward for the end")
+    success_reward: float = 0.0
 
 
 _FORMS = ("paper", "shaped")

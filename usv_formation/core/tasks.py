@@ -14,8 +14,9 @@ Episodes, as documented in ``docs/environments.md``:
   ship or coastline (``World`` obs ``follower_obstacle_clearance``), not to the other USVs.
 - Formation task: the leader is driven by ``leader_controller`` (LOS by default, the
   trained G-PPO later). Success when the leader has reached its goal and every follower is
-  within ``max_error`` (d_e^2, Table 1) of its expected position; failure on any collision
-  (leader or follower); truncated at ``duration``.
+  within ``max_error`` (d_e^2, Table 1) of its expected position (with ``success_hold_s``, a
+  training option: for that long without a break); failure on any collision (leader or
+  follower); truncated at ``duration``.
 
 With ``auto_reset`` the environments that finished are reset in the same call; their last
 observation is in ``info["final_observation"]`` and ``info["done_mask"]`` marks them.
@@ -151,9 +152,16 @@ class FormationTask(_Task):
     def __init__(self, scenario: str | Scenario = "random_arena", n_envs: int = 1, *, seed: int = 0,
                  overrides=None, reward_params: FollowerRewardParams | None = None, auto_reset: bool = True,
                  leader_controller: Callable[[World], np.ndarray] | None = None, disturbance: str | None = None,
-                 observations: bool = True, features: str = "lidar_orca"):
+                 observations: bool = True, features: str = "lidar_orca", success_hold_s: float = 0.0):
         sc = self._scenario(scenario, overrides)
         self.world = World(sc, n_envs, with_followers=True, seed=seed, disturbance=disturbance)
+        if not (math.isfinite(success_hold_s) and success_hold_s >= 0.0):
+            raise ValueError(f"success_hold_s must be a finite number >= 0 s, got {success_hold_s!r}")
+        # steps the formation must stay formed (leader home, every follower within d_e^2, no
+        # collision) before the episode ends as a success; 0: the moment it forms (the paper's
+        # end, and evaluation's); training may ask for more so that holding the places is learned
+        self.success_hold_steps = int(round(success_hold_s / self.world.dt))
+        self.formed_steps = np.zeros(n_envs, dtype=np.int64)
         self.rp = reward_params or load_reward_params()[1]
         self.auto_reset = auto_reset
         self.leader = leader_controller or LOSLeader(self.world)
@@ -193,6 +201,7 @@ class FormationTask(_Task):
         self.returns[m] = 0.0
         self.lengths[m] = 0
         self.leader_reached[m] = False
+        self.formed_steps[m] = 0
         self.follower_observation.reset(env_mask)
         self._update_reached()
         return self.observe() if self.observations else None
@@ -218,7 +227,13 @@ class FormationTask(_Task):
         reward, parts = follower_reward(o["follower_error"], v_new, o["speed"][:, 1:], d_m, collided[:, 1:], self.rp)
         any_collision = collided.any(axis=-1)
         formed = (o["follower_error"] < self.rp.max_error).all(axis=-1)
-        success = self.leader_reached & formed & ~any_collision
+        held = self.leader_reached & formed & ~any_collision
+        self.formed_steps = np.where(held, self.formed_steps + 1, 0)
+        success = held & (self.formed_steps > self.success_hold_steps)
+        if self.rp.success_reward:  # ours, 0 by default (core.rewards.FollowerRewardParams)
+            bonus = np.where(success, self.rp.success_reward, 0.0)[:, None]
+            reward = reward + bonus
+            parts["success"] = np.broadcast_to(bonus, reward.shape)
         terminated = success | any_collision
         truncated = (w.t >= w.scenario.duration - 1e-9) & ~terminated
         self.returns += reward

@@ -104,7 +104,8 @@ def classify_failure(world, e: int, seed: int, step: int, slow_speed: float = 0.
     ``timeout_leader_short`` (the leader never reached its goal; ``leader_reached``: whether it
     ever did, e.g. the formation task's flag, else judged from its final distance) or ``timeout_unformed`` (it did,
     but a follower was not within d_e^2 of its place). Every record carries each follower's
-    final distance to its place (m) and speed (m/s), and the worst of them."""
+    final distance to its place (m), speed (m/s) and clearance to the nearest obstacle, ship or
+    coast (m), and the worst of them."""
     o = world.obs
     r = world.fp.vessel_radius
     collided = o["collided"][e]
@@ -113,6 +114,8 @@ def classify_failure(world, e: int, seed: int, step: int, slow_speed: float = 0.
     speed = o["speed"][e, 1:]
     rec["follower_error_m"] = [round(float(x), 3) for x in err]
     rec["follower_speed_mps"] = [round(float(x), 3) for x in speed]
+    if world.n_followers:  # nearest obstacle, ship or coast: eqs. 18 and 21 are off inside S_2 of one
+        rec["follower_clearance_m"] = [round(float(x), 3) for x in o["follower_obstacle_clearance"][e]]
     if collided.any():
         rec["outcome"] = "collision"
         if collided[0]:

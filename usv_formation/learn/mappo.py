@@ -55,6 +55,12 @@ class MAPPOConfig(PPOConfig):
     init_log_std: float = -1.0  # exploration noise of the actor at the start of MAPPO
     features: str = "lidar_orca"  # the actor's feature set (core.observations.FOLLOWER_FEATURE_SETS)
     gather_fraction: float = 0.0  # share of random-arena episodes that are gatherings (core.scenario.RandomArena)
+    # an episode cut by the time limit is not an end of the task: bootstrap its last reward with
+    # gamma V(final observation) (Pardo et al. 2018) instead of counting the cut as an end (False: as before)
+    bootstrap_timeouts: bool = False
+    # training only: the formation must hold this long before an episode ends as a success (0:
+    # the moment it forms, as in evaluation); without it nothing after the end is ever trained
+    success_hold_s: float = 0.0
 
     def validate(self) -> None:
         super().validate()
@@ -65,6 +71,8 @@ class MAPPOConfig(PPOConfig):
         if self.n_followers < 2:
             raise ValueError(f"n_followers must be >= 2 (a centralised critic over one follower is PPO), got {self.n_followers}")
         follower_feature_size(self.features)
+        if not (self.success_hold_s >= 0.0):
+            raise ValueError(f"success_hold_s must be >= 0 s, got {self.success_hold_s!r}")
         if not (0.0 <= self.gather_fraction <= 1.0):
             raise ValueError(f"gather_fraction must be in [0, 1], got {self.gather_fraction!r}")
         from .imitation import TEACHERS
@@ -94,7 +102,8 @@ def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True, ob
     fp = replace(fp, **cfg.reward_overrides)
     task = FormationTask(cfg.scenario, n_envs, seed=seed, reward_params=fp, auto_reset=auto_reset,
                          overrides=formation_overrides(cfg), observations=observations, disturbance=disturbance,
-                         features=getattr(cfg, "features", "lidar_orca"))
+                         features=getattr(cfg, "features", "lidar_orca"),
+                         success_hold_s=getattr(cfg, "success_hold_s", 0.0))
     if cfg.leader == "gppo":  # the trained leader driving the virtual leader (policies.leaders: speed, slow-down, hold)
         from ..policies import LeaderContext
         from ..policies.engine import EngineLeader
@@ -154,6 +163,10 @@ class MAPPOTrainer:
             buf["obs"][t], buf["act"][t] = self.obs, act.view(E, N, 2)
             buf["logp"][t], buf["val"][t] = dist.log_prob(act).sum(-1).view(E, N), val
             buf["rew"][t] = torch.as_tensor(rew * cfg.reward_scale, dtype=torch.float32)
+            cut = trunc & ~term
+            if cfg.bootstrap_timeouts and cut.any():
+                final = torch.as_tensor(info["final_observation"][cut])
+                buf["rew"][t, torch.as_tensor(cut)] += cfg.gamma * self.model.critic(final)
             buf["done"][t] = torch.as_tensor(done, dtype=torch.float32)
             for e in np.flatnonzero(done):
                 self.episodes.append({"success": bool(info["success"][e]), "collision": bool(info["collision"][e]),
