@@ -23,9 +23,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from usv_formation.learn.evaluate import FAILURE_KINDS, FOLLOWER_POLICIES, evaluate_followers  # noqa: E402
 
 
-def table(res: dict, max_error: float = 2.0, emergency_distance: float = 20.7) -> dict:
-    """Rates per failure kind; ``max_error`` d_e^2 and ``emergency_distance`` S_2 (Table 1) for the
-    out-of-place followers of the timeouts."""
+def table(res: dict, rp=None) -> dict:
+    """Rates per failure kind; ``rp`` (``FollowerRewardParams``, default ``params/training.yaml``'s)
+    gives d_e^2 and S_2 for the out-of-place followers of the timeouts."""
+    if rp is None:
+        from usv_formation.core.rewards import load_reward_params
+
+        rp = load_reward_params()[1]
+    max_error, emergency_distance = rp.max_error, rp.emergency_distance
     n = res["episodes"]
     fails = res["failures"]
     rows = {}
@@ -73,16 +78,13 @@ def main(argv=None) -> int:
         from usv_formation.policies.checkpoints import shipped_model
 
         model = str(shipped_model(f"{a.policy}_{a.followers}_followers.pt"))
-    from usv_formation.core.rewards import load_reward_params
-
-    rp = load_reward_params()[1]
     out = {"command": " ".join(["python", "bench/follower_failures.py"] + list(argv if argv is not None else sys.argv[1:])),
            "cells": []}
     for n_obs in [int(x) for x in a.obstacles.split(",")]:
         res = evaluate_followers(a.policy, model=model, n_followers=a.followers, obstacles=n_obs, episodes=a.episodes,
                                  seed=a.seed, leader=a.leader, leader_model=a.leader_model, slow_speed=a.slow_speed,
                                  disturbance=a.disturbance)
-        rows = table(res, rp.max_error, rp.emergency_distance)
+        rows = table(res)
         print(f"\n{a.policy}, {a.followers} followers, {n_obs} obstacles, {res['disturbance']}, {a.episodes} episodes from seed {a.seed}: "
               f"success {res['success_rate']:.3f}")
         print(f"  {'kind':28s} {'rate':>6s}  details")

@@ -163,15 +163,15 @@ def ship_stages(algo: str, n: int, ev: Path, runs: list[Path], on_shipped: bool 
         lineage = list(base["lineage"])
         base_note = (f"fine-tuned (--init) from the model shipped before it (sha256 {base['sha256']}, the stages above): "
                      "its actor and critic, a fresh optimiser and counters")
-    for k, (r, side) in enumerate(zip(runs, sides), start=len(lineage) + 1):
+    for i, (r, side) in enumerate(zip(runs, sides)):
+        k = len(lineage) + 1
         if not side.get("reproduce"):
             raise SystemExit(f"{r.with_suffix('.json')} records no 'reproduce' command: it was not made by the CLI")
         if side["steps"] <= s0:
             raise SystemExit(f"{r}: {side['steps']} steps, not more than the stage before ({s0}): not its resume")
         c = side["config"]
-        first = r == runs[0]
-        note = (base_note if first and on_shipped else
-                "DAgger from the teacher, then MAPPO (train_wall_s: the MAPPO part)" if first else
+        note = (base_note if i == 0 and on_shipped else
+                "DAgger from the teacher, then MAPPO (train_wall_s: the MAPPO part)" if i == 0 else
                 "resumed (weights, optimiser, counters) from a copy of the stage before")
         lineage.append({"stage": k, "command": side["reproduce"], "steps": side["steps"] - s0,
                         "train_wall_s": round(float(side["train_wall_s"]) - w0, 1),

@@ -17,6 +17,7 @@ An episode ends for all followers together (success, any collision, or time out)
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -71,8 +72,8 @@ class MAPPOConfig(PPOConfig):
         if self.n_followers < 2:
             raise ValueError(f"n_followers must be >= 2 (a centralised critic over one follower is PPO), got {self.n_followers}")
         follower_feature_size(self.features)
-        if not (self.success_hold_s >= 0.0):
-            raise ValueError(f"success_hold_s must be >= 0 s, got {self.success_hold_s!r}")
+        if not (math.isfinite(self.success_hold_s) and self.success_hold_s >= 0.0):  # as FormationTask checks it
+            raise ValueError(f"success_hold_s must be a finite number >= 0 s, got {self.success_hold_s!r}")
         if not (0.0 <= self.gather_fraction <= 1.0):
             raise ValueError(f"gather_fraction must be in [0, 1], got {self.gather_fraction!r}")
         from .imitation import TEACHERS
