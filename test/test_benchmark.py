@@ -83,8 +83,13 @@ def test_training_curves(smoke):
                 assert r["success_rate"] == "" and r["return"] == ""
             else:
                 assert 0 <= _number(r["success_rate"]) <= 1 and _number(r["return"]) == float(r["return"])
-    gppo = [r for r in rows if r["method"] == "gppo"]
-    assert int(gppo[-1]["episodes"]) >= bm.BUDGETS["smoke"].leader_episodes
+    # Fig. 7 is a race over the same number of episodes: every learner reaches the budget's count
+    for method, _ in bm.TRAIN_LEADER:
+        mine = [r for r in rows if r["method"] == method]
+        if mine:
+            assert int(mine[-1]["episodes"]) >= bm.BUDGETS["smoke"].leader_episodes, method
+    for run in man["parts"]["fig7"]["runs"].values():
+        assert run["episodes"] >= bm.BUDGETS["smoke"].leader_episodes, run
     _png_ok(out / "fig7_training.png")
     rows = _rows(out / "fig8_training.csv")
     for n in bm.FOLLOWER_COUNTS:

@@ -106,6 +106,25 @@ def test_tiny_training_end_to_end(algorithm, tmp_path):
     np.testing.assert_allclose(a1, want, atol=1e-6)
 
 
+def test_an_episode_budget_stops_training_after_that_many_episodes(tmp_path):
+    # Fig. 7's budget: SB3's StopTrainingOnMaxEpisodes counts per environment, so 6 episodes on
+    # 4 environments is 2 each, 8 in all; environments that end in the same step may add up to 3
+    out = tmp_path / "sac.zip"
+    res = train_sb3_leader("sac", None, seed=2, out=out, n_dynamic_obstacles=10, n_envs=4, progress=False,
+                           max_episodes=6, learning_starts=10**9, log_every=10**6, checkpoint_every=0)
+    n = len(res["episodes"])
+    assert 8 <= n <= 11
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["episodes"] == n and meta["config"]["max_episodes"] == 8
+    # the cap (every episode at the scenario's full duration) was not what stopped it
+    assert meta["steps"] < meta["config"]["total_steps"]
+    assert res["history"][-1]["episodes"] == n
+    with pytest.raises(ValueError, match="max_episodes must be >= 1"):
+        train_sb3_leader("sac", None, out=None, progress=False, max_episodes=0)
+    with pytest.raises(ValueError, match="total_steps must be given"):
+        train_sb3_leader("sac", None, out=None, progress=False)
+
+
 def test_cli_trains_with_g_ppo_rewards_and_checks_the_algorithm(tmp_path, capsys):
     from usv_formation.cli import main
 

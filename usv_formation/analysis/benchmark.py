@@ -60,8 +60,10 @@ LEADER_SEED_BASE = 100_000
 FOLLOWER_SEED_BASE = 200_000
 LEADER_TRAIN_OBSTACLES = 10  # the leader's training arena (docs/learning.md: the shipped G-PPO)
 FOLLOWER_TRAIN_OBSTACLES = 5  # the followers' (docs/learning.md: the shipped MHA-MAPPO models)
-# what `usv-formation train leader` applies by default (and SAC / DDPG learn the same rewards)
-LEADER_REWARD_OVERRIDES = {"safety_form": "shaped", "safety_weight": 0.01, "distance_weight": 1.0, "yaw_weight": 0.2}
+# Fig. 7's task for all three learners: the shipped G-PPO's rewards and discount (its sidecar's
+# reproduce command: --safety-weight 0.05 --gamma 0.98), so that they race to the same objective
+LEADER_REWARD_OVERRIDES = {"safety_form": "shaped", "safety_weight": 0.05, "distance_weight": 1.0, "yaw_weight": 0.2}
+LEADER_GAMMA = 0.98
 
 # (method, label, in the paper)
 LEADER_METHODS = (("gppo", "G-PPO", True), ("sac", "SAC", True), ("ddpg", "DDPG", True), ("apf", "APF", True),
@@ -83,9 +85,8 @@ class Budget:
     name: str
     about: str
     seeds: int  # training seeds per method (seed, seed + 1, ...)
-    leader_episodes: int  # G-PPO: train until this many training episodes have ended
+    leader_episodes: int  # Fig. 7: G-PPO, SAC and DDPG each train until this many training episodes have ended
     leader_envs: int
-    sb3_steps: int  # SAC / DDPG: transitions (their trainer counts steps, not episodes)
     sb3_envs: int
     sb3_log_every: int  # transitions between SAC / DDPG history rows
     follower_episodes: int  # MHA-MAPPO / MAPPO: train until this many episodes have ended
@@ -99,22 +100,22 @@ class Budget:
 
 BUDGETS = {
     "smoke": Budget("smoke", "every file, in 2-3 minutes: tiny training, 3 episodes per Fig. 9 cell, 25 s scenarios",
-                    seeds=1, leader_episodes=10, leader_envs=16, sb3_steps=600, sb3_envs=4, sb3_log_every=150,
+                    seeds=1, leader_episodes=10, leader_envs=16, sb3_envs=4, sb3_log_every=150,
                     follower_episodes=6, follower_envs=8, pretrain_iterations=1, pretrain_steps=16,
                     fig9_episodes=3, ros_duration_s=25.0, ros_timeout_s=240.0),
-    "short": Budget("short", "about 15 minutes: 2 seeds, 1000 G-PPO / 200 follower training episodes, 20k SAC/DDPG "
-                    "steps, 100 episodes per Fig. 9 cell, full scenarios",
-                    seeds=2, leader_episodes=1000, leader_envs=64, sb3_steps=20_000, sb3_envs=16, sb3_log_every=2000,
+    "short": Budget("short", "about 30 minutes: 2 seeds, 1000 G-PPO / SAC / DDPG and 200 follower training episodes, "
+                    "100 episodes per Fig. 9 cell, full scenarios",
+                    seeds=2, leader_episodes=1000, leader_envs=64, sb3_envs=16, sb3_log_every=5000,
                     follower_episodes=200, follower_envs=32, pretrain_iterations=2, pretrain_steps=64,
                     fig9_episodes=100, ros_duration_s=None, ros_timeout_s=600.0),
-    "hour": Budget("hour", "about 40-55 minutes on 2 cores: Fig. 9 at the paper's 500 episodes per cell, full scenarios, "
-                   "G-PPO at the paper's 10,000 episodes; 2 seeds, 1000 follower episodes, 100k SAC/DDPG steps",
-                   seeds=2, leader_episodes=10_000, leader_envs=128, sb3_steps=100_000, sb3_envs=16, sb3_log_every=5000,
+    "hour": Budget("hour", "about 1.5 hours on 2 cores: Fig. 9 at the paper's 500 episodes per cell, full scenarios, "
+                   "G-PPO, SAC and DDPG 3000 training episodes each; 2 seeds, 1000 follower episodes",
+                   seeds=2, leader_episodes=3000, leader_envs=128, sb3_envs=16, sb3_log_every=10_000,
                    follower_episodes=1000, follower_envs=32, pretrain_iterations=4, pretrain_steps=128,
                    fig9_episodes=500, ros_duration_s=None, ros_timeout_s=900.0),
     "paper": Budget("paper", "the paper's scale: 10,000 training episodes per run (Figs. 7-8), 3 seeds, "
                     "500 episodes per Fig. 9 cell, full scenarios; about 9 hours on 2 cores (SAC/DDPG ~3 h, Fig. 8 ~6 h)",
-                    seeds=3, leader_episodes=10_000, leader_envs=128, sb3_steps=1_700_000, sb3_envs=16,
+                    seeds=3, leader_episodes=10_000, leader_envs=128, sb3_envs=16,
                     sb3_log_every=10_000, follower_episodes=10_000, follower_envs=64, pretrain_iterations=4,
                     pretrain_steps=128, fig9_episodes=500, ros_duration_s=None, ros_timeout_s=900.0),
 }
@@ -533,30 +534,33 @@ class Benchmark:
         b = self.budget
         if method == "gppo":
             spec = {"method": method, "seed": seed, "episodes": b.leader_episodes, "envs": b.leader_envs,
-                    "obstacles": LEADER_TRAIN_OBSTACLES, "rewards": LEADER_REWARD_OVERRIDES}
+                    "obstacles": LEADER_TRAIN_OBSTACLES, "rewards": LEADER_REWARD_OVERRIDES, "gamma": LEADER_GAMMA}
             path = self.out / "fig7" / f"gppo_seed{seed}.pt"
 
             def run():
                 from ..learn.gppo import GPPOConfig, GPPOTrainer
 
                 cfg = GPPOConfig(n_dynamic_obstacles=LEADER_TRAIN_OBSTACLES, n_envs=b.leader_envs, seed=seed,
-                                 total_steps=0, reward_overrides=dict(LEADER_REWARD_OVERRIDES))
+                                 total_steps=0, gamma=LEADER_GAMMA, reward_overrides=dict(LEADER_REWARD_OVERRIDES))
                 tr = GPPOTrainer(cfg)
                 info = self._train_to_episodes(tr, b.leader_episodes, f"fig7 G-PPO seed {seed}")
                 tr.save(path, {"benchmark": self.budget.name, "train_wall_s": info["wall_s"]})
                 return {"model": str(path), "history": tr.history, **info}
         else:
-            spec = {"method": method, "seed": seed, "steps": b.sb3_steps, "envs": b.sb3_envs,
-                    "obstacles": LEADER_TRAIN_OBSTACLES, "log_every": b.sb3_log_every}
+            spec = {"method": method, "seed": seed, "episodes": b.leader_episodes, "envs": b.sb3_envs,
+                    "obstacles": LEADER_TRAIN_OBSTACLES, "log_every": b.sb3_log_every,
+                    "rewards": LEADER_REWARD_OVERRIDES, "gamma": LEADER_GAMMA}
             path = self.out / "fig7" / f"{method}_seed{seed}.zip"
 
             def run():
                 from ..learn.sb3_leader import train_sb3_leader
 
                 t0 = time.time()
-                res = train_sb3_leader(method, b.sb3_steps, seed=seed, out=path, n_dynamic_obstacles=LEADER_TRAIN_OBSTACLES,
+                res = train_sb3_leader(method, None, seed=seed, out=path, n_dynamic_obstacles=LEADER_TRAIN_OBSTACLES,
                                        n_envs=b.sb3_envs, progress=self.progress, log_every=b.sb3_log_every,
-                                       checkpoint_every=0, command=self.manifest["command"])
+                                       checkpoint_every=0, command=self.manifest["command"],
+                                       max_episodes=b.leader_episodes, reward_overrides=dict(LEADER_REWARD_OVERRIDES),
+                                       gamma=LEADER_GAMMA)
                 hist = list(res["history"])
                 return {"model": str(path), "history": hist, "wall_s": time.time() - t0,
                         "steps": hist[-1]["steps"] if hist else None, "episodes": hist[-1]["episodes"] if hist else 0}
@@ -844,7 +848,10 @@ def render_markdown(out: str | Path, image_prefix: str = "", title: str = "Bench
         lines += ["## Fig. 7: virtual leader training (G-PPO, SAC, DDPG)", "",
                   f"{LEADER_TRAIN_OBSTACLES} dynamic obstacles. Curves: statistics of the last 200 training episodes "
                   "(stochastic policies) at each update, against ended training episodes; lines the mean over seeds, "
-                  "bands min-max. SAC and DDPG train for a number of transitions, G-PPO for a number of episodes.", ""]
+                  "bands min-max. G-PPO, SAC and DDPG train for the same number of episodes (the budget's "
+                  "leader_episodes; G-PPO stops at the first update, SAC and DDPG at the first step, that reaches it), "
+                  "on the same rewards and discount (the shipped G-PPO's: safety weight "
+                  f"{LEADER_REWARD_OVERRIDES['safety_weight']:g}, gamma {LEADER_GAMMA:g}).", ""]
         if (out / "fig7_training.png").exists():
             lines += [f"![Fig. 7]({image_prefix}fig7_training.png)", ""]
         lines += _md_table(["method", "seeds", "episodes", "steps", "final success", "navigation time (s)",

@@ -236,18 +236,21 @@ def _callback_class():
 
 class _Run:
     def __init__(self, algorithm, model, env, total_steps, out, log_every, checkpoint_every, progress, tensorboard,
-                 sidecar_extra):
+                 sidecar_extra, max_episodes=None):
         from tqdm import tqdm
 
         self.algorithm, self.model, self.env = algorithm, model, env
         self.total_steps, self.out = total_steps, out
+        self.max_episodes = max_episodes
         self.log_every, self.checkpoint_every = log_every, checkpoint_every
         self.history: list[dict] = []
         self.sidecar_extra = sidecar_extra
         self.t0 = time.time()
         self.next_row = log_every
         self.next_checkpoint = checkpoint_every
-        self.bar = tqdm(total=total_steps, unit="step", disable=not progress, smoothing=0.1, desc=algorithm.upper())
+        # an episode budget counts episodes on the bar, a step budget steps
+        self.bar = tqdm(total=max_episodes or total_steps, unit="ep" if max_episodes else "step", disable=not progress,
+                        smoothing=0.1, desc=algorithm.upper())
         self.writer = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
@@ -268,7 +271,10 @@ class _Run:
         return row
 
     def on_step(self) -> None:
-        self.bar.update(self.env.num_envs)
+        if self.max_episodes:
+            self.bar.update(min(len(self.env.episodes), self.max_episodes) - self.bar.n)
+        else:
+            self.bar.update(self.env.num_envs)
         if self.env.steps >= self.next_row:
             self.row()
             self.next_row += self.log_every
@@ -303,9 +309,16 @@ def train_sb3_leader(algorithm: str, total_steps: int, seed: int = 0, out: str |
                      n_dynamic_obstacles: int = 10, n_envs: int = 16, progress: bool = True,
                      tensorboard: str | Path | None = None, scenario: str = "random_arena",
                      reward_overrides: dict | None = None, reward_scale: float = 0.01, log_every: int = 5_000,
-                     checkpoint_every: int = 100_000, command: str | None = None, **hyper) -> dict:
+                     checkpoint_every: int = 100_000, command: str | None = None, max_episodes: int | None = None,
+                     **hyper) -> dict:
     """Train SB3's ``algorithm`` ('sac' or 'ddpg') for ``total_steps`` transitions (over all
     ``n_envs`` environments) on the leader task with ``n_dynamic_obstacles`` obstacles.
+
+    With ``max_episodes`` the budget is episodes, as G-PPO's in Fig. 7: training stops once that
+    many have ended over all environments (SB3's ``StopTrainingOnMaxEpisodes``, which counts per
+    environment, so the total is rounded up to a multiple of ``n_envs``), and ``total_steps``
+    is only a cap (None: as many steps as that many episodes could take at the scenario's
+    duration).
 
     ``hyper`` overrides :func:`default_hyper` (SB3 constructor arguments; ``action_noise_sigma``
     for DDPG's Gaussian noise). ``reward_overrides`` default to G-PPO's
@@ -320,7 +333,12 @@ def train_sb3_leader(algorithm: str, total_steps: int, seed: int = 0, out: str |
     import torch
 
     _check_algorithm(algorithm)
-    for name, v in (("total_steps", total_steps), ("n_envs", n_envs), ("log_every", log_every)):
+    if max_episodes is not None and int(max_episodes) < 1:
+        raise ValueError(f"max_episodes must be >= 1 (or None for a step budget), got {max_episodes}")
+    if total_steps is None and max_episodes is None:
+        raise ValueError("total_steps must be given when max_episodes is None")
+    for name, v in (("total_steps", 1 if total_steps is None else total_steps), ("n_envs", n_envs),
+                    ("log_every", log_every)):
         if int(v) < 1:
             raise ValueError(f"{name} must be >= 1, got {v}")
     if int(checkpoint_every) < 0:
@@ -342,8 +360,16 @@ def train_sb3_leader(algorithm: str, total_steps: int, seed: int = 0, out: str |
     env = make_leader_vec_env(n_envs, scenario=scenario, n_dynamic_obstacles=n_dynamic_obstacles, seed=seed,
                               reward_overrides=overrides, reward_scale=reward_scale)
     model = _make_model(algorithm, env, seed, params, tensorboard)
+    per_env_episodes = total_episodes = None
+    if max_episodes is not None:
+        per_env_episodes = -(-int(max_episodes) // int(n_envs))
+        total_episodes = per_env_episodes * int(n_envs)
+        if total_steps is None:  # no episode outlasts the scenario's duration
+            w = env.task.world
+            total_steps = total_episodes * (int(round(w.scenario.duration / w.dt)) + 1)
     config = {"scenario": scenario, "n_dynamic_obstacles": int(n_dynamic_obstacles), "n_envs": int(n_envs),
               "total_steps": int(total_steps), "seed": int(seed), "reward_scale": reward_scale,
+              "max_episodes": total_episodes,
               "reward_overrides": overrides, "log_every": int(log_every), "hyper": params,
               "policy_net_arch": _net_arch(model)}
     from ..version import code_version  # the helper G-PPO's sidecar uses
@@ -351,10 +377,15 @@ def train_sb3_leader(algorithm: str, total_steps: int, seed: int = 0, out: str |
     extra = {"config": config, "obstacles": int(n_dynamic_obstacles), "reproduce": command,
              "code_version": code_version(), "torch_threads": torch.get_num_threads()}
     run = _Run(algorithm, model, env, int(total_steps), out, int(log_every), int(checkpoint_every), progress,
-               tensorboard, extra)
+               tensorboard, extra, max_episodes=total_episodes)
+    callback = _callback_class()(run)
+    if per_env_episodes is not None:
+        from stable_baselines3.common.callbacks import CallbackList, StopTrainingOnMaxEpisodes
+
+        callback = CallbackList([callback, StopTrainingOnMaxEpisodes(per_env_episodes)])
     try:
         # SB3's own curves (losses, entropy coefficient) are dumped every log_interval episodes
-        model.learn(total_timesteps=int(total_steps), callback=_callback_class()(run),
+        model.learn(total_timesteps=int(total_steps), callback=callback,
                     log_interval=50 if tensorboard else None,
                     tb_log_name=algorithm, progress_bar=False)
         if not run.history or run.history[-1]["steps"] != env.steps:
