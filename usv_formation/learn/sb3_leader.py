@@ -305,7 +305,7 @@ class _Run:
             self.writer.close()
 
 
-def train_sb3_leader(algorithm: str, total_steps: int, seed: int = 0, out: str | Path | None = None, *,
+def train_sb3_leader(algorithm: str, total_steps: int | None, seed: int = 0, out: str | Path | None = None, *,
                      n_dynamic_obstacles: int = 10, n_envs: int = 16, progress: bool = True,
                      tensorboard: str | Path | None = None, scenario: str = "random_arena",
                      reward_overrides: dict | None = None, reward_scale: float = 0.01, log_every: int = 5_000,
