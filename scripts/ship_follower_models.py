@@ -4,6 +4,12 @@
     python scripts/ship_follower_models.py --one-command ALGORITHM FOLLOWERS RUN.pt [EVAL.json]
     python scripts/ship_follower_models.py --stages ALGORITHM FOLLOWERS EVAL.json STAGE1.pt ... STAGEk.pt
     python scripts/ship_follower_models.py --on-shipped ALGORITHM FOLLOWERS EVAL.json RUN1.pt ... RUNk.pt
+    python scripts/ship_follower_models.py --from-shipped ALGORITHM FOLLOWERS BASE EVAL.json RUN1.pt ... RUNk.pt
+
+The fifth form is the fourth with another shipped model as the start: RUN1 is a ``--init`` of
+``ALGORITHM_BASE_followers.pt`` (e.g. the 6-follower model for a 3-follower run: the actor,
+which does not depend on the follower count, and the critic where its shapes fit). The
+lineage is that model's, then the new runs.
 
 The fourth form ships runs that go on from the model shipped now: RUN1 is a ``--init`` of the
 shipped weights (actor and critic, a fresh optimiser and counters), each later run a
@@ -149,20 +155,27 @@ def ship_one(algo: str, n: int, src: Path, ev: Path | None) -> None:
     print(f"shipped {dst} ({meta['sha256'][:12]})")
 
 
-def ship_stages(algo: str, n: int, ev: Path, runs: list[Path], on_shipped: bool = False) -> None:
+def ship_stages(algo: str, n: int, ev: Path, runs: list[Path], on_shipped: bool = False,
+                base_followers: int | None = None) -> None:
     sides = [json.loads(r.with_suffix(".json").read_text()) for r in runs]
     lineage, s0, w0 = [], 0, 0.0
     base_note = ""
+    base_n = n if base_followers is None else int(base_followers)
     if on_shipped:  # read the shipped model's lineage before the copy replaces it
-        shipped = MODELS / f"{algo}_{n}_followers.pt"
+        shipped = MODELS / f"{algo}_{base_n}_followers.pt"
         base = json.loads(shipped.with_suffix(".json").read_text())
         if sha256(shipped) != base.get("sha256"):
             raise SystemExit(f"{shipped} is not the weights its sidecar records")
         if f"--init {shipped.relative_to(ROOT)}" not in (sides[0].get("reproduce") or ""):
             raise SystemExit(f"{runs[0]} was not started with --init {shipped.relative_to(ROOT)}")
         lineage = list(base["lineage"])
-        base_note = (f"fine-tuned (--init) from the model shipped before it (sha256 {base['sha256']}, the stages above): "
-                     "its actor and critic, a fresh optimiser and counters")
+        if base_n == n:
+            base_note = (f"fine-tuned (--init) from the model shipped before it (sha256 {base['sha256']}, the stages above): "
+                         "its actor and critic, a fresh optimiser and counters")
+        else:
+            base_note = (f"{n} followers started (--init) from the shipped {base_n}-follower model (sha256 "
+                         f"{base['sha256']}, the stages above): its actor, its critic where the shapes fit, a fresh "
+                         "optimiser and counters")
     for i, (r, side) in enumerate(zip(runs, sides)):
         k = len(lineage) + 1
         if not side.get("reproduce"):
@@ -195,6 +208,10 @@ if __name__ == "__main__":
         raise SystemExit(0)
     if len(sys.argv) >= 6 and sys.argv[1] == "--on-shipped" and sys.argv[2] in ("mha_mappo", "mappo"):
         ship_stages(sys.argv[2], int(sys.argv[3]), Path(sys.argv[4]), [Path(a) for a in sys.argv[5:]], on_shipped=True)
+        raise SystemExit(0)
+    if len(sys.argv) >= 7 and sys.argv[1] == "--from-shipped" and sys.argv[2] in ("mha_mappo", "mappo"):
+        ship_stages(sys.argv[2], int(sys.argv[3]), Path(sys.argv[5]), [Path(a) for a in sys.argv[6:]], on_shipped=True,
+                    base_followers=int(sys.argv[4]))
         raise SystemExit(0)
     if len(sys.argv) >= 5 and sys.argv[1] == "--one-command" and sys.argv[2] in ("mha_mappo", "mappo"):
         ship_one(sys.argv[2], int(sys.argv[3]), Path(sys.argv[4]), Path(sys.argv[5]) if len(sys.argv) > 5 else None)

@@ -60,10 +60,12 @@ LEADER_SEED_BASE = 100_000
 FOLLOWER_SEED_BASE = 200_000
 LEADER_TRAIN_OBSTACLES = 10  # the leader's training arena (docs/learning.md: the shipped G-PPO)
 FOLLOWER_TRAIN_OBSTACLES = 5  # the followers' (docs/learning.md: the shipped MHA-MAPPO models)
-# Fig. 7's task for all three learners: the shipped G-PPO's rewards and discount (its sidecar's
-# reproduce command: --safety-weight 0.05 --gamma 0.98), so that they race to the same objective
-LEADER_REWARD_OVERRIDES = {"safety_form": "shaped", "safety_weight": 0.05, "distance_weight": 1.0, "yaw_weight": 0.2}
-LEADER_GAMMA = 0.98
+# Fig. 7's task for all three learners, so that they race to the same objective: the rewards
+# `usv-formation train leader` applies by default and Table 1's discount. Not the shipped G-PPO's
+# (safety weight 0.05, gamma 0.98): under those none of the three had a success by 3000
+# episodes (docs/benchmarks.md), and the shipped G-PPO's own history has its first at ~7,300.
+LEADER_REWARD_OVERRIDES = {"safety_form": "shaped", "safety_weight": 0.01, "distance_weight": 1.0, "yaw_weight": 0.2}
+LEADER_GAMMA = 0.95
 
 # (method, label, in the paper)
 LEADER_METHODS = (("gppo", "G-PPO", True), ("sac", "SAC", True), ("ddpg", "DDPG", True), ("apf", "APF", True),
@@ -850,8 +852,8 @@ def render_markdown(out: str | Path, image_prefix: str = "", title: str = "Bench
                   "(stochastic policies) at each update, against ended training episodes; lines the mean over seeds, "
                   "bands min-max. G-PPO, SAC and DDPG train for the same number of episodes (the budget's "
                   "leader_episodes; G-PPO stops at the first update, SAC and DDPG at the first step, that reaches it), "
-                  "on the same rewards and discount (the shipped G-PPO's: safety weight "
-                  f"{LEADER_REWARD_OVERRIDES['safety_weight']:g}, gamma {LEADER_GAMMA:g}).", ""]
+                  "on the same rewards and discount (`train leader`'s default rewards, safety weight "
+                  f"{LEADER_REWARD_OVERRIDES['safety_weight']:g}; Table 1's gamma {LEADER_GAMMA:g}).", ""]
         if (out / "fig7_training.png").exists():
             lines += [f"![Fig. 7]({image_prefix}fig7_training.png)", ""]
         lines += _md_table(["method", "seeds", "episodes", "steps", "final success", "navigation time (s)",
