@@ -153,10 +153,15 @@ def _summary(run: LaunchRun) -> dict:
 # machine's speed; in lockstep the EventsExecutor nodes finish the episode in about 1.5 s, before
 # or just after the kill lands.
 PACE = ("--realtime-hz", "5")
+# The tests that count misses pace a lockstep run instead (at most 5 steps per wall second): a step
+# waits for every live node's answer, so only the killed node misses steps; in realtime a node a
+# tick (200 ms) late on a busy machine misses one too (once in CI: follower_2 at t = 0.5 s). A
+# 3 s timeout keeps the wait for the dead node short (3 timeouts, then it is not waited for).
+PACED_LOCKSTEP = ("--pace-hz", "5", "--lockstep-timeout", "3")
 
 
 def test_a_follower_killed_mid_run_gets_one_line_and_the_run_goes_on(launch_run):
-    run = launch_run(*PACE)
+    run = launch_run(*PACED_LOCKSTEP)
     _wait_under_way(run)
     (victim,) = run.pids("follower_node_2")
     os.kill(victim, signal.SIGKILL)
@@ -186,9 +191,9 @@ def test_a_follower_killed_mid_run_gets_one_line_and_the_run_goes_on(launch_run)
 
 
 def test_respawn_brings_a_killed_follower_back(launch_run):
-    # the sim keeps stepping every 0.5 s while the follower is away (dead_after_misses high), so the
-    # respawned process, whose start takes seconds, finds the run still going
-    run = launch_run("--respawn", "--respawn-delay", "0.5", "--dead-after-misses", "100000", *PACE)
+    # the sim keeps stepping at the pace once the follower is dead (3 misses), so the respawned
+    # process, whose start takes seconds, finds the run still going
+    run = launch_run("--respawn", "--respawn-delay", "0.5", *PACED_LOCKSTEP)
     _wait_under_way(run)
     (victim,) = run.pids("follower_node_2")
     os.kill(victim, signal.SIGKILL)
@@ -204,8 +209,9 @@ def test_respawn_brings_a_killed_follower_back(launch_run):
     f2 = s["launch"]["nodes"]["follower_node_2"]
     assert f2["respawns"] == 1 and s["launch"]["respawns_total"] == 1 and f2["pids"] == [old, new]
     assert "respawns: 1" in text
-    # a gap while it was away, and answers again after it: the new process drives follower_2 again
-    assert f2["misses"] > 0 and f2["gaps"], f2
+    # one gap while it was away, and answers again after it: the new process drives follower_2 again
+    assert f2["misses"] > 0 and len(f2["gaps"]) == 1 and f2["gaps"][0]["from_s"] > 0.0, f2
+    assert f2["misses"] == f2["gaps"][0]["steps"]
     gap_end = f2["gaps"][0]["to_s"]
     assert gap_end < s["time_s"] - 0.5, f2
     answers = [t for t, m in read_bag(s["bag"], ["/follower_2/cmd"])["/follower_2/cmd"]]

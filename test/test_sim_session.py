@@ -172,3 +172,37 @@ def test_realtime_ticks_and_max_steps():
     sim.tick()
     assert sim.total_steps == 3
     assert sim.status()["total_steps"] == 3 and sim.status()["mode"] == "realtime"
+
+
+def test_paced_lockstep_steps_at_the_pace_tick_and_counts_no_miss_for_a_late_answer():
+    io = FakeIO()
+    sim = SimSession(_config(max_rate_hz=5.0), io, NAMES)
+    assert sim.paced and not SimSession(_config(), FakeIO(), NAMES).paced
+    sim.start()
+    sim.pace()  # nobody has answered: the pace tick does nothing
+    assert sim.total_steps == 0
+    for i in range(4):
+        sim.command(i, 0, lambda: (0.1, 2.0))
+    assert sim.total_steps == 0  # all answers in: the step waits for the pace timer
+    sim._deadline = 0.0
+    sim.timeout()  # a lockstep timeout while the step waits for its tick: no miss, no step
+    assert sim.total_steps == 0 and sim.misses == [0, 0, 0, 0]
+    sim.pace()
+    assert sim.total_steps == 1 and sim.misses == [0, 0, 0, 0] and io.calls[-2:] == ["obs", "arm"]
+    dt = sim.dt_ns
+    for i in range(3):
+        sim.command(i, dt, lambda: (0.1, 2.0))
+    for _ in range(3):  # follower_3 is late by three ticks: the world waits, nobody misses
+        sim.pace()
+    assert sim.total_steps == 1 and sim.misses == [0, 0, 0, 0]
+    sim.command(3, dt, lambda: (0.1, 2.0))
+    sim.pace()
+    assert sim.total_steps == 2 and sim.misses == [0, 0, 0, 0]
+    # a miss only at the lockstep timeout, as unpaced
+    for i in range(3):
+        sim.command(i, 2 * dt, lambda: (0.1, 2.0))
+    sim._deadline = 0.0
+    sim.timeout()
+    assert sim.total_steps == 3 and sim.misses == [0, 0, 0, 1]
+    with pytest.raises(SimConfigError, match="parameter 'max_rate_hz'.*out of range"):
+        check_value("max_rate_hz", -1.0)

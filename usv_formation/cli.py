@@ -65,7 +65,7 @@ def _cmd_ros_run(args) -> int:
                          timeout_s=args.timeout, leader_policy=args.leader_policy, follower_policy=args.follower_policy,
                          lockstep_timeout_s=args.lockstep_timeout, respawn=args.respawn,
                          respawn_delay_s=args.respawn_delay, dead_after_misses=args.dead_after_misses,
-                         realtime_hz=args.realtime_hz)
+                         realtime_hz=args.realtime_hz, pace_hz=args.pace_hz)
     _print_summary(s)
     print(f"  bag: {s['bag']} (MCAP, rosbag2 version 9; replay with `replay_node --ros-args -p bag:={s['bag']}`)")
     print(f"  wrote {s['plot']} and {Path(args.out) / 'summary.json'} (wall time {s['wall_time_s']:.1f} s)")
@@ -345,7 +345,7 @@ def _cmd_panama(args) -> int:
                                 follower_policy=args.follower_policy, lockstep_timeout_s=args.lockstep_timeout,
                                 respawn=args.respawn, respawn_delay_s=args.respawn_delay,
                                 dead_after_misses=args.dead_after_misses, tag="[panama]",
-                                realtime_hz=args.realtime_hz)
+                                realtime_hz=args.realtime_hz, pace_hz=args.pace_hz)
     except RunInterrupted as exc:  # write what the bag holds, then exit 128 + signal in main()
         try:
             r = report(exc.run, True)
@@ -389,6 +389,9 @@ def _ros_run_arguments(p: argparse.ArgumentParser, *, scenario: str, out: str, t
     p.add_argument("--realtime-hz", type=float, default=None, metavar="HZ",
                    help="run the sim in real time, HZ steps per second of wall time (sim_node mode:=realtime), "
                         "instead of lockstep; a node that is late misses the tick")
+    p.add_argument("--pace-hz", type=float, default=None, metavar="HZ",
+                   help="lockstep, but at most HZ steps per second of wall time (sim_node max_rate_hz): a run to "
+                        "watch that still ends as the in-process run does (misses only at --lockstep-timeout)")
     p.add_argument("--lockstep-timeout", type=float, default=1.0,
                    help="sim_node's lockstep_timeout_s: seconds it waits for every answer before it counts a miss "
                         "and applies a fallback command (default 1.0; raise it on a loaded machine when the run "

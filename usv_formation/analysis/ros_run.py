@@ -109,7 +109,7 @@ def run_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, distu
                      timeout_s: float = 600.0, echo=print, leader_policy: str = "gppo",
                      follower_policy: str = "mha_mappo", lockstep_timeout_s: float = 1.0,
                      respawn: bool = False, respawn_delay_s: float = 1.0, dead_after_misses: int | None = None,
-                     realtime_hz: float | None = None) -> dict:
+                     realtime_hz: float | None = None, pace_hz: float | None = None) -> dict:
     """Run ``scenario`` as ROS processes; returns the summary computed from the recorded bag.
     ``leader_policy`` / ``follower_policy`` are the nodes' ``policy`` parameters (learned ones
     load the shipped models). The summary's ``launch`` section says which nodes died, how often
@@ -125,7 +125,7 @@ def run_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, distu
                                   echo=echo, leader_policy=leader_policy, follower_policy=follower_policy,
                                   lockstep_timeout_s=lockstep_timeout_s, respawn=respawn,
                                   respawn_delay_s=respawn_delay_s, dead_after_misses=dead_after_misses,
-                                  realtime_hz=realtime_hz)
+                                  realtime_hz=realtime_hz, pace_hz=pace_hz)
     except RunInterrupted as exc:
         try:
             s = _summarise(exc.run, sc, out, interrupted=True)

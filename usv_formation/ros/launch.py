@@ -221,7 +221,8 @@ def record_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, di
                         timeout_s: float = 600.0, echo=print, leader_policy: str = "gppo",
                         follower_policy: str = "mha_mappo", lockstep_timeout_s: float = 1.0,
                         respawn: bool = False, respawn_delay_s: float = 1.0, dead_after_misses: int | None = None,
-                        tag: str = "[ros-run]", realtime_hz: float | None = None) -> dict:
+                        tag: str = "[ros-run]", realtime_hz: float | None = None,
+                        pace_hz: float | None = None) -> dict:
     """Run ``scenario`` as ROS processes, recording ``out_dir/bag``; reads nothing back.
 
     Returns the run's facts: ``seed``, ``disturbance``, ``bag``, ``wall_time_s``,
@@ -232,9 +233,15 @@ def record_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, di
     (default: the sim's) is sim_node's parameter: consecutive misses after which a node is no
     longer waited for; a large value makes the sim keep stepping at ``lockstep_timeout_s`` while a
     respawned node starts. ``realtime_hz``: run the sim in real time at that many steps per second
-    of wall time (sim_node ``mode:=realtime``) instead of lockstep."""
+    of wall time (sim_node ``mode:=realtime``) instead of lockstep. ``pace_hz``: lockstep at most
+    that many steps per second of wall time (sim_node ``max_rate_hz``)."""
     if realtime_hz is not None and not (realtime_hz > 0 and realtime_hz < 1e4):
         raise ValueError(f"realtime_hz (--realtime-hz) = {realtime_hz}: must be a rate in (0, 10000) Hz")
+    if pace_hz is not None and not (0 < pace_hz <= 1000):
+        raise ValueError(f"pace_hz (--pace-hz) = {pace_hz}: must be a rate in (0, 1000] Hz")
+    if pace_hz is not None and realtime_hz is not None:
+        raise ValueError(f"pace_hz (--pace-hz) = {pace_hz} and realtime_hz (--realtime-hz) = {realtime_hz}: "
+                         "choose one (paced lockstep or realtime)")
     if respawn_delay_s < 0:
         raise ValueError(f"respawn_delay_s (--respawn-delay) = {respawn_delay_s}: must be >= 0 s")
     if dead_after_misses is not None and dead_after_misses < 1:
@@ -290,6 +297,8 @@ def record_ros_scenario(scenario: str, out_dir: str | Path, *, seed: int = 0, di
                 sim_params["dead_after_misses"] = int(dead_after_misses)
             if realtime_hz is not None:
                 sim_params["mode"], sim_params["rate_hz"] = "realtime", float(realtime_hz)
+            if pace_hz is not None:
+                sim_params["max_rate_hz"] = float(pace_hz)
             sim = launcher.start("sim_node", "usv_formation.ros.sim_node", sim_params)
             while not signals.received:
                 if sim.proc.poll() is not None:

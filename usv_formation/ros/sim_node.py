@@ -130,16 +130,19 @@ class SimNode(Node):
             self.recorder = self._open_recorder(cfg["record"])
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.poll_timer = None
+        self.poll_timer = self.pace_timer = None
         if sim.lockstep:
             self.timer = self.create_timer(cfg["lockstep_timeout_s"], sim.timeout, clock=steady)
             self.poll_timer = self.create_timer(REPUBLISH_S, sim.poll, clock=steady)
+            if sim.paced:
+                self.pace_timer = self.create_timer(1.0 / cfg["max_rate_hz"], sim.pace, clock=steady)
         else:
             self.timer = self.create_timer(1.0 / cfg["rate_hz"], sim.tick, clock=steady)
 
         self.get_logger().info(
             f"scenario '{sim.scenario.name}' ({sim.scenario.source}), {V} vessels {self.vessels}, mode {sim.mode}"
-            + (f" (timeout {sim.timeout_s:g} s)" if sim.lockstep else f" at {cfg['rate_hz']:g} Hz")
+            + (f" (timeout {sim.timeout_s:g} s" + (f", at most {cfg['max_rate_hz']:g} Hz)" if sim.paced else ")")
+               if sim.lockstep else f" at {cfg['rate_hz']:g} Hz")
             + f", seed {sim.seed}, disturbance '{sim.disturbance or sim.scenario.disturbance}'"
             + (f", recording to {self.recorder.path}" if self.recorder else ""))
         sim.start()
@@ -241,8 +244,9 @@ class SimNode(Node):
 
     def stop_timers(self) -> None:
         self.timer.cancel()
-        if self.poll_timer is not None:
-            self.poll_timer.cancel()
+        for t in (self.poll_timer, self.pace_timer):
+            if t is not None:
+                t.cancel()
 
     def log(self, level: str, text: str) -> None:
         if level == "warning":  # one call site per severity: rclpy refuses a site that changes it

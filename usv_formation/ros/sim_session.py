@@ -31,6 +31,11 @@ ignored and counted (answers to the last observation of an episode that has ende
 silently). A malformed command with the right stamp counts as an answer whose command comes
 from the policy.
 
+Paced lockstep (``max_rate_hz`` > 0): the same, except that a step whose answers are all in waits
+for the node's pace timer (:meth:`SimSession.pace`, every ``1 / max_rate_hz`` s), so the run goes
+no faster than ``max_rate_hz`` steps a second. Unlike ``realtime`` nobody misses a step for being
+a little late (only after ``lockstep_timeout_s``), so a paced run ends as the in-process run does.
+
 ``realtime``: a timer at ``rate_hz`` advances one control period per tick with each vessel's
 latest valid command, so the sim runs ``rate_hz * control_period`` times faster than real
 time (10 Hz x 0.5 s = 5x). A command older than the vessel's previous one is stale. A vessel
@@ -106,6 +111,9 @@ PARAMETERS = {
                           "clock starts; 0 = start at once", (0.0, 3600.0), None),
     "lockstep_timeout_s": (1.0, "lockstep mode: seconds to wait for answers before counting misses",
                            (0.001, 3600.0), None),
+    "max_rate_hz": (0.0, "lockstep mode: at most this many steps per second of wall time, to watch a run that "
+                         "is still the in-process run (misses only after lockstep_timeout_s); 0 = as fast as "
+                         "the answers come", (0.0, 1000.0), None),
     "dead_agent_policy": ("hold", "command of an agent that missed a step or is dead: 'hold' = its last valid "
                                   "command (zero before the first), 'stop' = rudder 0, speed 0", None, POLICIES),
     "dead_after_misses": (3, "consecutive misses after which an agent is no longer waited for (until it "
@@ -198,6 +206,8 @@ class SimSession:
         self.start_wait_s = cfg["start_wait_s"]
         self._started = math.inf  # monotonic time of start()
         self._slack = 0.05 * self.timeout_s
+        self.paced = self.lockstep and cfg["max_rate_hz"] > 0
+        self._ready = False  # paced lockstep: every active agent has answered; the pace timer steps
         self.max_error = load_reward_params()[1].max_error
         self.world = w = make_world(self.scenario, self.disturbance, self.seed)
         self.n_vessels = V = w.n_vessels
@@ -293,6 +303,7 @@ class SimSession:
         answered = self.answered
         for i in range(self.n_vessels):
             answered[i] = False
+        self._ready = False
         if self.lockstep:
             self._deadline = time.monotonic() + self.timeout_s
             self.io.rearm_timer()
@@ -436,7 +447,16 @@ class SimSession:
         for j in range(self.n_vessels):
             if not answered[j] and consecutive[j] < dead:
                 return
+        if self.paced:
+            self._ready = True  # the pace timer steps (module docstring)
+            return
         self._step_lockstep()
+
+    def pace(self) -> None:
+        """Paced lockstep timer (every ``1 / max_rate_hz`` s): step if every active agent has answered."""
+        if self._ready and not self.done:
+            self._ready = False
+            self._step_lockstep()
 
     def _step_lockstep(self) -> None:
         self.waiting = False
@@ -449,8 +469,8 @@ class SimSession:
     def timeout(self) -> None:
         """Lockstep timer: count misses and step, or (nobody driving, or the run's first step
         still lacking agents) publish the observation again."""
-        if self.done or time.monotonic() < self._deadline - self._slack:
-            return  # reset after it became ready: not due
+        if self.done or self._ready or time.monotonic() < self._deadline - self._slack:
+            return  # reset after it became ready: not due (or, paced, all answered: the pace timer steps)
         anyone = any(self.answered)
         start_gate = self.total_steps == 0 and self._start_waits < self.dead_after
         if not anyone or start_gate:
