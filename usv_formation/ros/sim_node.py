@@ -187,23 +187,36 @@ class SimNode(Node):
         else:
             pub.publish(msg)
 
+    def _wanted(self, pub, record: bool) -> bool:
+        """Build and send a volatile data topic only for the recording or a matched reader: a sample
+        nobody holds is lost anyway (a reader that matches later gets the next one), and converting a
+        message costs more than sending it (a run with LOS and F-ORCA nodes reads no joint_states,
+        nobody reads /clock unless use_sim_time)."""
+        return (record and self.recorder is not None) or pub.get_subscription_count() > 0
+
     def publish_observation(self, record: bool = True) -> None:
         sim = self.sim
         w = sim.world
         o = w.obs
         stamp = cv.stamp_from_ns(sim.now_ns)
         eta, nu, rudder, rate = w.vessels.eta[0], w.vessels.nu[0], w.vessels.rudder[0], sim.rudder_rate
-        self._send(self.pub_clock, cv.clock_msg(stamp, out=self.m_clock), self.t_clock, record)
+        wanted = self._wanted
+        if wanted(self.pub_clock, record):
+            self._send(self.pub_clock, cv.clock_msg(stamp, out=self.m_clock), self.t_clock, record)
         lscan, fscan = o["leader_scan"][0], o.get("follower_scan")
         for i, v in enumerate(self.vessels):
-            self._send(self.pub_odom[i], cv.odom_msg(stamp, v, eta[i], nu[i], out=self.m_odom[i]), self.t_odom[i],
-                       record)
-            ranges = lscan if i == 0 else fscan[0, i - 1]
-            self._send(self.pub_scan[i], cv.scan_msg(stamp, v, ranges, out=self.m_scan[i]), self.t_scan[i], record)
-            self._send(self.pub_joint[i], cv.joint_state_msg(stamp, v, rudder[i], rate[i], out=self.m_joint[i]),
-                       self.t_joint[i], record)
+            if wanted(self.pub_odom[i], record):
+                self._send(self.pub_odom[i], cv.odom_msg(stamp, v, eta[i], nu[i], out=self.m_odom[i]),
+                           self.t_odom[i], record)
+            if wanted(self.pub_scan[i], record):
+                ranges = lscan if i == 0 else fscan[0, i - 1]
+                self._send(self.pub_scan[i], cv.scan_msg(stamp, v, ranges, out=self.m_scan[i]), self.t_scan[i],
+                           record)
+            if wanted(self.pub_joint[i], record):
+                self._send(self.pub_joint[i], cv.joint_state_msg(stamp, v, rudder[i], rate[i], out=self.m_joint[i]),
+                           self.t_joint[i], record)
         self._send(self.pub_goal, cv.goal_msg(stamp, w.goal[0], out=self.m_goal), self.t_goal, record)
-        if w.n_followers:
+        if w.n_followers and wanted(self.pub_expected, record):
             self._send(self.pub_expected, cv.expected_msg(stamp, o["expected"][0], float(o["chi"][0]),
                                                           out=self.m_expected), self.t_expected, record)
         # moving markers every step, but only for a recording or a subscriber: nobody else needs them,
