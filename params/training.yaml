@@ -22,6 +22,8 @@
         yaw_weight: 0.5          # ours: times cos(bearing to goal - heading)
         goal_reward: 200.0       # ours: paid once on arrival
         collision_reward: -1000.0  # as eq. 22
+        berth_distance: 0.0      # ours: m; with berth_weight, a penalty for obstacles closer than the formation's width (0 = off)
+        berth_weight: 0.0        # ours
       follower:
         emergency_distance: 20.7 # S_2, Table 1
         lambda_e: 1.88           # Table 1

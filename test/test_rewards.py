@@ -28,6 +28,17 @@ def test_eq17_safety_shaped_form():
     np.testing.assert_allclose(rw.leader_safety_reward([60.0, 50.4, 30.0], p), [0.0, 0.0, -1.62 * 20.4])
 
 
+def test_leader_berth_term_is_off_by_default_and_acts_only_inside_its_distance():
+    assert (LP.berth_distance, LP.berth_weight) == (0.0, 0.0)
+    np.testing.assert_allclose(rw.leader_berth_reward([0.5, 10.0, 59.0], LP), [0.0, 0.0, 0.0])
+    p = rw.LeaderRewardParams(berth_distance=25.0, berth_weight=0.2)
+    # -0.2 (25 - d) inside 25 m, 0 from 25 m on
+    np.testing.assert_allclose(rw.leader_berth_reward([5.0, 20.0, 25.0, 40.0], p), [-4.0, -1.0, 0.0, 0.0])
+    tot, parts = rw.leader_reward(100.0, 98.0, 0.0, 20.0, False, False, p)
+    assert parts["berth"] == pytest.approx(-1.0)
+    assert tot == pytest.approx(parts["distance"] + parts["yaw"] + parts["safety"] - 1.0)
+
+
 def test_leader_compound():
     tot, parts = rw.leader_reward(100.0, 98.0, 0.0, 60.0, False, False, LP)
     assert tot == pytest.approx(2.0 * 2.0 + 0.5 * 1.0 + 0.0)

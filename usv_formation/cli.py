@@ -86,6 +86,17 @@ def _print_summary(summary) -> None:
 TRAIN_ALGORITHMS = {"leader": ("gppo", "sac", "ddpg"), "followers": ("mha_mappo", "mappo")}
 
 
+def _berth(args) -> dict:
+    """The leader's berth term (core/rewards.py), in the overrides only when asked for, so that the
+    sidecars of runs without it read as before."""
+    for flag, value in (("--berth-distance", args.berth_distance), ("--berth-weight", args.berth_weight)):
+        if not (value >= 0.0 and value < float("inf")):
+            raise ValueError(f"argument {flag}: {value}: must be a number >= 0")
+    if args.berth_weight == 0.0 and args.berth_distance == 0.0:
+        return {}
+    return {"berth_distance": args.berth_distance, "berth_weight": args.berth_weight}
+
+
 def _cmd_train_sb3_leader(args) -> int:
     """``train leader --algorithm sac|ddpg``: stable-baselines3 on the same leader task and rewards as G-PPO."""
     from .learn.sb3_leader import train_sb3_leader
@@ -100,12 +111,12 @@ def _cmd_train_sb3_leader(args) -> int:
         print(f"usv-formation: error: --out {out!r}: a {args.algorithm} model is an SB3 .zip", file=sys.stderr)
         return 2
     overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight,
-                 "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight}
+                 "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight, **_berth(args)}
     tb = args.tensorboard or str(Path(out).with_suffix("")) + "_tb"
     reproduce = "usv-formation " + " ".join(sys.argv[1:]) if argv_is_cli() else None
     res = train_sb3_leader(args.algorithm, args.steps, args.seed, out, n_dynamic_obstacles=args.obstacles,
                            n_envs=args.envs or 16, tensorboard=tb, reward_overrides=overrides, learning_rate=args.lr,
-                           command=reproduce)
+                           command=reproduce, max_episodes=args.episodes)
     last = res["history"][-1]
     print(f"saved {out} (+ .json sidecar, .history.json): {last['steps']} steps, {last['episodes']} episodes, "
           f"success {last['success_rate']:.3f} over the last 200, {last['wall_s']:.0f} s; "
@@ -124,6 +135,21 @@ def _cmd_train(args) -> int:
         print(f"usv-formation: error: argument --algorithm: {args.algorithm!r} is not an algorithm for "
               f"'train {args.who}'; allowed: {list(allowed)}", file=sys.stderr)
         return 2
+    if args.episodes is not None:
+        if not (args.who == "leader" and args.algorithm in ("sac", "ddpg")):
+            print(f"usv-formation: error: argument --episodes: only for 'train leader --algorithm sac|ddpg' "
+                  f"(got 'train {args.who} --algorithm {args.algorithm}'; G-PPO and the followers train --steps)",
+                  file=sys.stderr)
+            return 2
+        if args.episodes < 1:
+            print(f"usv-formation: error: argument --episodes: {args.episodes}: must be an integer >= 1",
+                  file=sys.stderr)
+            return 2
+    elif args.steps is None:
+        args.steps = 4_000_000
+    if args.steps is not None and args.steps < 1:
+        print(f"usv-formation: error: argument --steps: {args.steps}: must be an integer >= 1", file=sys.stderr)
+        return 2
     if args.who == "leader" and args.algorithm in ("sac", "ddpg"):
         return _cmd_train_sb3_leader(args)
     if args.resume and args.init:
@@ -133,7 +159,7 @@ def _cmd_train(args) -> int:
         from .learn.gppo import GPPOConfig, GPPOTrainer
 
         overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight,
-                     "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight}
+                     "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight, **_berth(args)}
         cfg = GPPOConfig(n_dynamic_obstacles=args.obstacles, n_envs=args.envs or 128, total_steps=args.steps, seed=args.seed,
                          reward_overrides=overrides, actor_lr=args.lr, critic_lr=args.lr, gamma=args.gamma,
                          lr_schedule=args.lr_schedule)
@@ -415,7 +441,12 @@ def main(argv=None) -> int:
     t = sub.add_parser("train", help="train a policy in-process on the batched engine")
     t.add_argument("who", choices=["leader", "followers"])
     t.add_argument("--obstacles", type=int, default=10, help="dynamic obstacles per arena (1..10)")
-    t.add_argument("--steps", type=int, default=4_000_000, help="environment steps")
+    t.add_argument("--steps", type=int, default=None,
+                   help="environment steps (default 4,000,000; with --episodes only a cap, default: as many as "
+                        "that many episodes can take)")
+    t.add_argument("--episodes", type=int, default=None, metavar="N",
+                   help="leader sac/ddpg: stop after N ended episodes (rounded up to a multiple of --envs), "
+                        "Fig. 7's budget")
     t.add_argument("--envs", type=int, default=None,
                    help="parallel environments (default 128 leader, 16 leader sac/ddpg, 64 followers)")
     t.add_argument("--followers", type=int, default=6, help="followers: number of followers (2..12)")
@@ -446,6 +477,10 @@ def main(argv=None) -> int:
     t.add_argument("--safety-weight", type=float, default=0.01)
     t.add_argument("--distance-weight", type=float, default=1.0)
     t.add_argument("--yaw-weight", type=float, default=0.2)
+    t.add_argument("--berth-distance", type=float, default=0.0, metavar="M",
+                   help="leader: with --berth-weight, a penalty -w (M - d_m) for obstacles closer than M m (ours; the "
+                        "formation's half-width plus a margin, so that the leader leaves room for its ring; 0: off)")
+    t.add_argument("--berth-weight", type=float, default=0.0, metavar="W", help="leader: weight of the berth term")
     t.add_argument("--lr", type=float, default=3e-4, help="actor and critic learning rate (Table 1: 3e-4)")
     t.add_argument("--lr-schedule", choices=["constant", "linear"], default="constant",
                    help="constant, or linear from --lr to 0 at --steps")

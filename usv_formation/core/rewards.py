@@ -24,6 +24,13 @@ The leader's distance, yaw and collision rewards are not printed in the paper (i
 Cui et al. 2023). Ours: distance ``w_d * (d_{t-1} - d_t)`` (progress toward the goal) plus
 ``goal_reward`` on arrival; yaw ``w_psi * cos(bearing to goal - psi)``; collision
 ``collision_reward`` (-1000, as eq. 22 for followers).
+
+The leader's *berth* term is ours and off by default: ``-berth_weight * (berth_distance - d_m)``
+while d_m < ``berth_distance``, 0 beyond. Eq. 17 measures the clearance to the leader's own
+hull; a leader followed by a formation passes an obstacle at 20 m with the ring's followers
+(20 m out) in it (docs/followers.md, "The leader passes everything on port"). ``berth_distance``
+is the formation's half-width plus a margin, so that the penalty acts only on those passes
+and not, as a larger eq. 17 weight does, on everything within S_1.
 """
 
 from __future__ import annotations
@@ -48,6 +55,8 @@ class LeaderRewardParams:
     goal_reward: float = 200.0
     collision_reward: float = -1000.0
     safety_weight: float = 1.0
+    berth_distance: float = 0.0  # ours (module docstring): m, 0 = off
+    berth_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -116,6 +125,12 @@ def leader_safety_reward(d_m, p: LeaderRewardParams) -> np.ndarray:
     return np.where(d_m >= p.safe_distance, 0.0, -p.lambda_s2 * (p.safe_distance - d_m))
 
 
+def leader_berth_reward(d_m, p: LeaderRewardParams) -> np.ndarray:
+    """Ours (module docstring): ``-berth_weight * max(0, berth_distance - d_m)``."""
+    d_m = np.asarray(d_m, dtype=float)
+    return -p.berth_weight * np.maximum(0.0, p.berth_distance - d_m)
+
+
 def leader_reward(d_goal_prev, d_goal, heading_error, d_m, collided, reached, p: LeaderRewardParams):
     """Compound leader reward; returns ``(total, components)``.
 
@@ -128,10 +143,11 @@ def leader_reward(d_goal_prev, d_goal, heading_error, d_m, collided, reached, p:
     distance = p.distance_weight * (d_goal_prev - np.asarray(d_goal, dtype=float)) + np.where(reached, p.goal_reward, 0.0)
     yaw = p.yaw_weight * np.cos(np.asarray(heading_error, dtype=float))
     safety = p.safety_weight * leader_safety_reward(d_m, p)
+    berth = leader_berth_reward(d_m, p)
     collision = np.where(collided, p.collision_reward, 0.0)
-    shaped = distance + yaw + safety
+    shaped = distance + yaw + safety + berth
     total = np.where(collided, collision, shaped)
-    return total, {"distance": distance, "yaw": yaw, "safety": safety, "collision": collision}
+    return total, {"distance": distance, "yaw": yaw, "safety": safety, "berth": berth, "collision": collision}
 
 
 # ---------------------------------------------------------------- followers
