@@ -146,12 +146,18 @@ def test_cli_episode_budget_for_sac_and_ddpg_only(tmp_path, capsys):
 
     out = tmp_path / "sac.zip"
     # 4 episodes on 4 environments: at most 4 x 300 steps, within learning_starts (no update)
-    assert main(["train", "leader", "--algorithm", "sac", "--episodes", "4", "--envs", "4", "--out", str(out)]) == 0
+    assert main(["train", "leader", "--algorithm", "sac", "--episodes", "4", "--envs", "4", "--out", str(out),
+                 "--berth-distance", "30", "--berth-weight", "0.5"]) == 0
     meta = json.loads(out.with_suffix(".json").read_text())
     assert meta["config"]["max_episodes"] == 4 and 4 <= meta["episodes"] <= 7
+    assert meta["config"]["reward_overrides"] == {**DEFAULT_REWARD_OVERRIDES, "berth_distance": 30.0,
+                                                  "berth_weight": 0.5}
     assert meta["steps"] < meta["config"]["total_steps"]  # the episodes stopped it, not the steps
     assert main(["train", "leader", "--algorithm", "sac", "--episodes", "0", "--out", str(out)]) == 2
     assert "--episodes: 0: must be an integer >= 1" in capsys.readouterr().err
+    assert main(["train", "leader", "--algorithm", "sac", "--episodes", "4", "--berth-weight", "-1",
+                 "--out", str(out)]) == 2
+    assert "--berth-weight: -1.0: must be a number >= 0" in capsys.readouterr().err
     for argv in (["train", "leader", "--episodes", "5"], ["train", "followers", "--episodes", "5"]):
         assert main(argv) == 2
         assert "--episodes: only for 'train leader --algorithm sac|ddpg'" in capsys.readouterr().err

@@ -86,15 +86,17 @@ def _print_summary(summary) -> None:
 TRAIN_ALGORITHMS = {"leader": ("gppo", "sac", "ddpg"), "followers": ("mha_mappo", "mappo")}
 
 
-def _berth(args) -> dict:
-    """The leader's berth term (core/rewards.py), in the overrides only when asked for, so that the
-    sidecars of runs without it read as before."""
+def _leader_reward_overrides(args) -> dict:
+    """``train leader``'s reward overrides, the same for G-PPO, SAC and DDPG; the berth term
+    (core/rewards.py) only when asked for, so that the sidecars of runs without it read as before."""
+    overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight,
+                 "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight}
     for flag, value in (("--berth-distance", args.berth_distance), ("--berth-weight", args.berth_weight)):
         if not (value >= 0.0 and value < float("inf")):
             raise ValueError(f"argument {flag}: {value}: must be a number >= 0")
-    if args.berth_weight == 0.0 and args.berth_distance == 0.0:
-        return {}
-    return {"berth_distance": args.berth_distance, "berth_weight": args.berth_weight}
+    if args.berth_weight != 0.0 or args.berth_distance != 0.0:
+        overrides.update(berth_distance=args.berth_distance, berth_weight=args.berth_weight)
+    return overrides
 
 
 def _cmd_train_sb3_leader(args) -> int:
@@ -110,8 +112,7 @@ def _cmd_train_sb3_leader(args) -> int:
     if Path(out).suffix != ".zip":
         print(f"usv-formation: error: --out {out!r}: a {args.algorithm} model is an SB3 .zip", file=sys.stderr)
         return 2
-    overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight,
-                 "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight, **_berth(args)}
+    overrides = _leader_reward_overrides(args)
     tb = args.tensorboard or str(Path(out).with_suffix("")) + "_tb"
     reproduce = "usv-formation " + " ".join(sys.argv[1:]) if argv_is_cli() else None
     res = train_sb3_leader(args.algorithm, args.steps, args.seed, out, n_dynamic_obstacles=args.obstacles,
@@ -158,8 +159,7 @@ def _cmd_train(args) -> int:
     if args.who == "leader":
         from .learn.gppo import GPPOConfig, GPPOTrainer
 
-        overrides = {"safety_form": args.safety_form, "safety_weight": args.safety_weight,
-                     "distance_weight": args.distance_weight, "yaw_weight": args.yaw_weight, **_berth(args)}
+        overrides = _leader_reward_overrides(args)
         cfg = GPPOConfig(n_dynamic_obstacles=args.obstacles, n_envs=args.envs or 128, total_steps=args.steps, seed=args.seed,
                          reward_overrides=overrides, actor_lr=args.lr, critic_lr=args.lr, gamma=args.gamma,
                          lr_schedule=args.lr_schedule)
