@@ -377,3 +377,31 @@ def test_a_time_limit_cut_is_bootstrapped_with_the_critics_value_only_when_asked
             n_cut += int(cut.sum())
         torch.testing.assert_close(boot["rew"][t], expected)
     assert n_cut >= 2  # the test saw cuts
+
+
+@pytest.mark.parametrize("critic", ["mha", "concat"])
+def test_init_widened_to_motion_features_acts_and_values_as_the_checkpoint(critic):
+    # a 36-feature model started on the 70-feature set: the new inputs weigh zero, so whatever
+    # they hold, actions and values equal the checkpoint's on the first 36
+    old = MAPPOTrainer(small_cfg(critic=critic, seed=3))
+    new = MAPPOTrainer(small_cfg(critic=critic, seed=4, features="lidar_orca_motion_fellows"))
+    loaded = new.load_init(old.model.state_dict(), "lidar_orca")
+    assert loaded == ["actor", "input layers widened 36 -> 70", "critic"]
+    g = torch.Generator().manual_seed(0)
+    x36 = torch.randn(2, 3, 36, generator=g)
+    x70 = torch.cat([x36, 5.0 * torch.randn(2, 3, 34, generator=g)], dim=-1)
+    h, start = old.model.actor.initial_state(6), torch.ones(6)
+    d_old, h_old = old.model.actor.step(x36.view(6, -1), h, start)
+    d_new, h_new = new.model.actor.step(x70.view(6, -1), h, start)
+    assert torch.allclose(d_old.mean, d_new.mean, atol=1e-6) and torch.allclose(h_old, h_new, atol=1e-6)
+    assert torch.allclose(d_old.stddev, d_new.stddev)
+    assert torch.allclose(old.model.critic(x36), new.model.critic(x70), atol=1e-5)
+    # the new columns are there to be trained, not frozen
+    assert new.model.actor.trunk.encoder[0].weight.requires_grad
+
+
+def test_init_refuses_a_feature_set_it_cannot_widen():
+    wide = MAPPOTrainer(small_cfg(features="lidar_orca_motion_fellows"))
+    narrow = MAPPOTrainer(small_cfg())
+    with pytest.raises(ValueError, match="lidar_orca_motion_fellows"):
+        narrow.load_init(wide.model.state_dict(), "lidar_orca_motion_fellows")

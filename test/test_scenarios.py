@@ -98,6 +98,12 @@ def test_target_ship_track_hand_worked(tmp_path):
     np.testing.assert_allclose(xy, [[0, 0], [50, 0], [100, 20], [100, 50]])
     np.testing.assert_allclose(heading[1:3], [0.0, math.pi / 2])
     np.testing.assert_allclose(vel, [[0, 0], [2, 0], [0, 2], [0, 0]], atol=1e-12)
+    # before the start and after the end a ship lies still, headed along its first / last leg;
+    # at a waypoint it is on the leg that starts there
+    xy, heading, vel = ship.state(np.array([[-5.0, 60.0], [85.0, 1e6]]))
+    np.testing.assert_allclose(xy, [[[0, 0], [100, 0]], [[100, 50], [100, 50]]])
+    np.testing.assert_allclose(heading, [[0.0, math.pi / 2], [math.pi / 2, math.pi / 2]])
+    np.testing.assert_allclose(vel, [[[0, 0], [0, 2]], [[0, 0], [0, 0]]], atol=1e-12)
 
 
 def test_random_episode_is_seeded_and_obstacles_cross_the_path():
@@ -158,3 +164,21 @@ def test_gathering_episodes_start_the_followers_out_and_leave_the_other_draws_al
     back = np.angle(np.exp(1j * (w.vessels.eta[..., 1:, 2] - np.arctan2(-rel[..., 1], -rel[..., 0]))))
     assert np.all(np.abs(back[gather]) <= math.radians(45.0) + 1e-9)
     assert np.all(np.hypot(*(rel - place)[~gather].transpose(2, 0, 1)) < 5.0)
+
+
+def test_a_world_without_the_orca_reference_moves_and_senses_the_same():
+    # with_orca=False (the ROS sim: no rewards) drops only eqs. 19-20's reference velocities
+    from usv_formation.core.world import World
+
+    sc = load_scenario("six_dynamic")
+    a, b = World(sc, 2, seed=5), World(sc, 2, seed=5, with_orca=False)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        rudder, speed = rng.uniform(-0.3, 0.3, (2, a.n_vessels)), rng.uniform(0.0, 5.0, (2, a.n_vessels))
+        a.step(rudder, speed)
+        b.step(rudder, speed)
+    assert {"pref_velocity", "orca_velocity", "orca_feasible"} <= a.obs.keys()
+    assert not {"pref_velocity", "orca_velocity", "orca_feasible"} & b.obs.keys()
+    np.testing.assert_array_equal(a.vessels.eta, b.vessels.eta)
+    for k in b.obs:
+        np.testing.assert_array_equal(a.obs[k], b.obs[k], err_msg=k)

@@ -184,14 +184,15 @@ def _cmd_train(args) -> int:
         trainer.resume(args.resume)
     elif args.init:
         state = torch.load(args.init, map_location="cpu", weights_only=True)
-        if args.who == "followers":  # the actor is shared and independent of the number of followers
-            trainer.model.actor.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("actor.")})
-            critic = {k[7:]: v for k, v in state.items() if k.startswith("critic.")}
-            own = trainer.model.critic.state_dict()
-            if critic.keys() == own.keys() and all(critic[k].shape == own[k].shape for k in own):
-                # the same critic (kind, followers, features): fine-tuning starts from its values too
-                trainer.model.critic.load_state_dict(critic)
-            trainer.cfg.pretrain_iterations = 0
+        if args.who == "followers":
+            side = Path(args.init).with_suffix(".json")
+            meta = json.loads(side.read_text()) if side.exists() else {}
+            try:
+                loaded = trainer.load_init(state, str((meta.get("config") or {}).get("features", "lidar_orca")))
+            except ValueError as exc:
+                print(f"usv-formation: error: {exc}", file=sys.stderr)
+                return 2
+            print(f"--init {args.init}: " + ", ".join(loaded))
         else:
             trainer.model.load_state_dict(state)
     tb = args.tensorboard or str(Path(out).with_suffix("")) + "_tb"

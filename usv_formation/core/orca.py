@@ -972,6 +972,13 @@ def _check_nonneg(name: str, arr: np.ndarray, where: str, mask: np.ndarray | Non
 
 def _per_agent(name: str, x: Any, n_b: int, where: str, *, allow_inf: bool = False) -> np.ndarray:
     """Scalar or (B,) array of positive values, broadcast to (B,)."""
+    if isinstance(x, (float, int, np.floating, np.integer)):  # the common case, without numpy reductions
+        v = float(x)
+        if math.isnan(v) or (not allow_inf and math.isinf(v)):
+            raise ValueError(f"{where}: argument {name!r} must be finite, got {x!r}")
+        if v <= 0.0:
+            raise ValueError(f"{where}: argument {name!r} must be > 0, got {x!r}")
+        return np.full(n_b, v)
     try:
         arr = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:

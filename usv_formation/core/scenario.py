@@ -52,19 +52,26 @@ class TargetShip:
     beam: float
     times: np.ndarray
     xy: np.ndarray
+    # per track segment, computed once: the heading and velocity that state() looks up (every
+    # world step asks every ship, and recomputing them was a fifth of a ROS sim step)
+    _seg_heading: np.ndarray = field(init=False, repr=False, compare=False)
+    _seg_velocity: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        d = self.xy[1:] - self.xy[:-1]
+        object.__setattr__(self, "_seg_heading", np.arctan2(d[:, 1], d[:, 0]))
+        object.__setattr__(self, "_seg_velocity", d / (self.times[1:] - self.times[:-1])[:, None])
 
     def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position (..., 2), heading (...) and velocity (..., 2) at times ``t`` (...)."""
         t = np.asarray(t, dtype=float)
-        x = np.interp(t, self.times, self.xy[:, 0])
-        y = np.interp(t, self.times, self.xy[:, 1])
-        seg = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
-        d = self.xy[seg + 1] - self.xy[seg]
-        dt = (self.times[seg + 1] - self.times[seg])[..., None]
-        heading = np.arctan2(d[..., 1], d[..., 0])
-        moving = (t >= self.times[0]) & (t < self.times[-1])
-        vel = np.where(moving[..., None], d / dt, 0.0)
-        return np.stack([x, y], axis=-1), heading, vel
+        times = self.times
+        x = np.interp(t, times, self.xy[:, 0])
+        y = np.interp(t, times, self.xy[:, 1])
+        seg = np.minimum(np.maximum(np.searchsorted(times, t, side="right") - 1, 0), len(times) - 2)
+        moving = (t >= times[0]) & (t < times[-1])
+        vel = np.where(moving[..., None], self._seg_velocity[seg], 0.0)
+        return np.stack([x, y], axis=-1), self._seg_heading[seg], vel
 
 
 @dataclass(frozen=True)

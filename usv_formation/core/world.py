@@ -88,6 +88,7 @@ class World:
         formation_params: FormationParams | None = None,
         disturbance: str | None = None,
         seed: int = 0,
+        with_orca: bool = True,
     ):
         if not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
             raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
@@ -95,6 +96,10 @@ class World:
         self.n_envs = E = int(n_envs)
         self.n_followers = F = scenario.n_followers if with_followers else 0
         self.n_vessels = V = 1 + F
+        # obs pref_velocity / orca_velocity / orca_feasible: eqs. 19-20 from true states, for the
+        # follower rewards only (tasks.FormationTask); a world that computes no rewards (the ROS
+        # sim) leaves them out, they were a third of its sensing
+        self.with_orca = bool(with_orca)
         self.vp = vessel_params or VesselParams.from_file()
         self.fp = formation_params or FormationParams.from_file()
         self.dt = scenario.control_period
@@ -288,8 +293,9 @@ class World:
             obs["expected"] = exp
             obs["follower_error"] = fm.follower_errors(exp, eta[:, 1:, :2])
             obs["formation_error"] = fm.formation_error(obs["follower_error"])
-            pref, v_new, feasible = self._orca(sel, exp, vel_world)
-            obs["pref_velocity"], obs["orca_velocity"], obs["orca_feasible"] = pref, v_new, feasible
+            if self.with_orca:
+                pref, v_new, feasible = self._orca(sel, exp, vel_world)
+                obs["pref_velocity"], obs["orca_velocity"], obs["orca_feasible"] = pref, v_new, feasible
         obs["collided"] = collided
         return obs
 

@@ -124,6 +124,20 @@ class FollowersModel(nn.Module):
         self.critic = make_critic(critic, n_obs, n_agents, hidden, heads)
 
 
+def widen_inputs(weight: torch.Tensor, old_dim: int, new_dim: int, blocks: int = 1) -> torch.Tensor:
+    """A first layer's weight (out, blocks * old_dim) re-laid for inputs of ``new_dim`` features a
+    block, the old features first in each block and the added ones weighted zero: the layer then
+    computes on the wider input exactly what it computed on the old one, and training is free to
+    grow the new columns. ``blocks`` > 1 for the concatenating critic's [o_i, o_1..o_N] input."""
+    if weight.shape[1] != blocks * old_dim or new_dim < old_dim:
+        raise ValueError(f"cannot widen a layer of {weight.shape[1]} inputs ({blocks} x {old_dim}) to "
+                         f"{blocks} x {new_dim}")
+    out = weight.new_zeros(weight.shape[0], blocks * new_dim)
+    for b in range(blocks):
+        out[:, b * new_dim:b * new_dim + old_dim] = weight[:, b * old_dim:(b + 1) * old_dim]
+    return out
+
+
 class MAPPOTrainer:
     def __init__(self, cfg: MAPPOConfig):
         cfg.validate()
@@ -144,6 +158,37 @@ class MAPPOTrainer:
         self.steps = 0
         self.episodes: list[dict] = []
         self.history: list[dict] = []
+
+    def load_init(self, state: dict, features: str = "lidar_orca") -> list[str]:
+        """Start from a follower checkpoint's ``state`` (``--init``), trained on the feature set
+        ``features``; returns what was loaded. The actor is shared and independent of the number
+        of followers, so it always loads; the critic loads too where it fits (same kind and
+        followers), so a fine-tune starts from the model's values. A checkpoint on a feature set
+        that this one extends (``lidar_orca`` under ``lidar_orca_motion_fellows``: the 36 come
+        first) has its input layers widened with zero weights (:func:`widen_inputs`), so the
+        model starts out acting exactly as the checkpoint did."""
+        old_dim, new_dim = follower_feature_size(features), self.n_obs
+        if old_dim != new_dim and not (features == "lidar_orca" and self.cfg.features == "lidar_orca_motion_fellows"):
+            raise ValueError(f"--init: a model on the feature set {features!r} ({old_dim}) cannot start a "
+                             f"training on {self.cfg.features!r} ({new_dim})")
+        actor = {k[6:]: v for k, v in state.items() if k.startswith("actor.")}
+        critic = {k[7:]: v for k, v in state.items() if k.startswith("critic.")}
+        loaded = ["actor"]
+        if old_dim != new_dim:
+            key = "trunk.encoder.0.weight"
+            actor[key] = widen_inputs(actor[key], old_dim, new_dim)
+            first = {"embed.0.weight": 1, "net.0.weight": self.N + 1}  # the MHA and the concatenating critic
+            for key, blocks in first.items():
+                if key in critic and critic[key].shape[1] == blocks * old_dim:
+                    critic[key] = widen_inputs(critic[key], old_dim, new_dim, blocks)
+            loaded.append(f"input layers widened {old_dim} -> {new_dim}")
+        self.model.actor.load_state_dict(actor)
+        own = self.model.critic.state_dict()
+        if critic.keys() == own.keys() and all(critic[k].shape == own[k].shape for k in own):
+            self.model.critic.load_state_dict(critic)
+            loaded.append("critic")
+        self.cfg.pretrain_iterations = 0
+        return loaded
 
     # ------------------------------------------------------------------ rollout
     @torch.no_grad()

@@ -168,7 +168,8 @@ def make_world(scenario: Scenario, disturbance: str | None, seed: int) -> World:
     """Episode ``seed``'s world, drawn from the episode's own generator, as ``usv-formation
     evaluate --seed S`` draws its episode S: seed S over DDS is the same arena as in-process."""
     try:
-        w = World(scenario, 1, with_followers=True, disturbance=disturbance, seed=int(seed))
+        # no rewards here (a trainer computes its own from the topics): no ORCA reference either
+        w = World(scenario, 1, with_followers=True, disturbance=disturbance, seed=int(seed), with_orca=False)
         w.reset(seeds=np.array([int(seed)]))
         return w
     except Exception as exc:
