@@ -405,3 +405,12 @@ def test_init_refuses_a_feature_set_it_cannot_widen():
     narrow = MAPPOTrainer(small_cfg())
     with pytest.raises(ValueError, match="lidar_orca_motion_fellows"):
         narrow.load_init(wide.model.state_dict(), "lidar_orca_motion_fellows")
+
+
+def test_static_fraction_reaches_the_training_arena_only():
+    tr = MAPPOTrainer(small_cfg(static_fraction=0.5, n_dynamic_obstacles=6))
+    assert tr.task.world.scenario.random.static_fraction == 0.5
+    still = np.all(tr.task.world.circle_vel == 0.0, axis=-1)
+    assert still.any() and (~still).any()
+    with pytest.raises(ValueError, match="static_fraction"):
+        small_cfg(static_fraction=-0.1).validate()

@@ -182,3 +182,35 @@ def test_a_world_without_the_orca_reference_moves_and_senses_the_same():
     np.testing.assert_array_equal(a.vessels.eta, b.vessels.eta)
     for k in b.obs:
         np.testing.assert_array_equal(a.obs[k], b.obs[k], err_msg=k)
+
+
+def test_static_fraction_stills_obstacles_where_they_would_cross_and_leaves_the_rest():
+    from dataclasses import replace
+
+    from usv_formation.core.scenario import sample_random_episodes
+
+    arena = load_scenario("random_arena").random
+    plain = sample_random_episodes(arena, np.random.default_rng(11), 200)
+    mixed = sample_random_episodes(replace(arena, static_fraction=0.3), np.random.default_rng(11), 200)
+    a, b = plain["moving_circles"], mixed["moving_circles"]
+    still = np.all(b[..., 3:5] == 0.0, axis=-1)
+    assert 0.2 < still.mean() < 0.35  # 0.3, less the few kept moving near the start or goal
+    np.testing.assert_array_equal(a[~still], b[~still])  # the others are the plain draws
+    np.testing.assert_array_equal(a[..., 2], b[..., 2])
+    np.testing.assert_array_equal(mixed["start"], plain["start"])
+    np.testing.assert_array_equal(mixed["goal"], plain["goal"])
+    # a still one lies on its moving twin's track, near the start-goal line (within the lateral
+    # spread), and clear of the start and the goal
+    e, k = np.nonzero(still)
+    p0, v, p = a[e, k, :2], a[e, k, 3:5], b[e, k, :2]
+    along = np.einsum("ij,ij->i", p - p0, v) / np.einsum("ij,ij->i", v, v)
+    np.testing.assert_allclose(p0 + along[:, None] * v, p, atol=1e-9)
+    g = plain["goal"][e]
+    u = g / np.linalg.norm(g, axis=-1, keepdims=True)
+    lateral = np.abs(p[:, 0] * u[:, 1] - p[:, 1] * u[:, 0])
+    assert np.all(lateral <= arena.lateral_spread + 1e-9)
+    clear = arena.spawn_clear_radius + b[e, k, 2]
+    assert np.all(np.hypot(*p.T) > clear) and np.all(np.hypot(*(p - g).T) > clear)
+    # the option is checked where the arena is read
+    with pytest.raises(Exception, match="static_fraction"):
+        load_scenario("random_arena", {"static_fraction": 1.5})

@@ -174,7 +174,8 @@ def _cmd_train(args) -> int:
                           critic_lr=args.lr, pretrain_iterations=args.pretrain, entropy_coef=args.entropy,
                           teacher=args.teacher, pretrain_steps=args.pretrain_steps,
                           gamma=args.gamma, lr_schedule=args.lr_schedule, features=args.features,
-                          gather_fraction=args.gather_fraction, bootstrap_timeouts=args.bootstrap_timeouts,
+                          gather_fraction=args.gather_fraction, static_fraction=args.static_fraction,
+                          bootstrap_timeouts=args.bootstrap_timeouts,
                           success_hold_s=args.success_hold)
         if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
             cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
@@ -462,6 +463,9 @@ def main(argv=None) -> int:
     t.add_argument("--gather-fraction", type=float, default=0.0,
                    help="followers: share of training episodes that are gatherings (the leader holds at its start, "
                         "the followers start 40-90 m out and must park; Fig. 10's task)")
+    t.add_argument("--static-fraction", type=float, default=0.0,
+                   help="followers: share of the arena's obstacles that lie still on the start-goal line "
+                        "(every shipped one moves; a bank or a moored hull does not)")
     t.add_argument("--features", choices=["lidar_orca", "lidar_orca_motion_fellows"], default="lidar_orca",
                    help="followers: the actor's features, the 36 of lidar, place and ORCA, or those with each beam's "
                         "range rate and the two nearest fellows' shared states (70; docs/followers.md)")

@@ -87,6 +87,11 @@ class RandomArena:
     # its goal and holds, the followers start 40-90 m out at random headings and must come in
     # and park; 0 in the shipped scenario, a training option (docs/followers.md)
     gather_fraction: float = 0.0
+    # share of the obstacles that lie still where the moving ones would cross the start-goal line
+    # (a training option, 0 in the shipped scenario): every shipped obstacle moves, so a hull that
+    # stops beside one is soon clear of it, and a policy can learn to wait by anything; a bank or
+    # a moored hull never moves away (the 3-follower Panama stop, docs/learning.md)
+    static_fraction: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -290,6 +295,7 @@ def parse_scenario(sc: Mapping[str, Any], source: str = "") -> Scenario:
             nominal_speed=get_float(ra, "nominal_speed", where=rw, low=0.1, high=5.0, default=4.0),
             spawn_clear_radius=get_float(ra, "spawn_clear_radius", where=rw, low=0.0, default=30.0),
             gather_fraction=get_float(ra, "gather_fraction", where=rw, low=0.0, high=1.0, default=0.0),
+            static_fraction=get_float(ra, "static_fraction", where=rw, low=0.0, high=1.0, default=0.0),
         )
     return Scenario(
         name=name, kind=kind, description=str(sc.get("description", "")), duration=duration,
@@ -321,6 +327,7 @@ def sample_random_episodes(arena: RandomArena, rng: np.random.Generator, n_episo
     goal = D * u
     obstacles = np.zeros((n_ep, N, 5))
     todo = np.ones((n_ep, N), dtype=bool)
+    t_cross_all = np.zeros((n_ep, N))
     for _attempt in range(50):
         e, k = np.nonzero(todo)
         m = len(e)
@@ -333,12 +340,23 @@ def sample_random_episodes(arena: RandomArena, rng: np.random.Generator, n_episo
         vel = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
         p0 = cross - vel * t_cross[:, None]
         obstacles[e, k] = np.column_stack([p0, radius, vel])
+        t_cross_all[e, k] = t_cross
         clear = arena.spawn_clear_radius + radius
         bad = (np.hypot(*p0.T) <= clear) | (np.hypot(*(p0 - goal[e]).T) <= clear)
         todo[:] = False
         todo[e[bad], k[bad]] = True
         if not bad.any():
             break
+    if arena.static_fraction > 0:  # drawn after the rest: the other draws stay those of a scenario without it
+        still = rng.random((n_ep, N)) < arena.static_fraction
+        # a still obstacle lies where its moving twin would cross the line (p0 + v t_cross), unless
+        # that is within the spawn clearance of the start or the goal: then it keeps moving
+        cross = obstacles[..., :2] + obstacles[..., 3:5] * t_cross_all[..., None]
+        clear = arena.spawn_clear_radius + obstacles[..., 2]
+        ok = (np.hypot(cross[..., 0], cross[..., 1]) > clear) & (np.hypot(*(cross - goal[:, None]).transpose(2, 0, 1)) > clear)
+        still &= ok
+        obstacles[still, 0:2] = cross[still]
+        obstacles[still, 3:5] = 0.0
     gather = np.zeros(n_ep, dtype=bool)
     if arena.gather_fraction > 0:  # drawn last: the other draws stay those of a scenario without it
         gather = rng.random(n_ep) < arena.gather_fraction

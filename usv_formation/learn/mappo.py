@@ -55,6 +55,7 @@ class MAPPOConfig(PPOConfig):
     pretrain_steps: int = 128  # environment steps per DAgger iteration
     init_log_std: float = -1.0  # exploration noise of the actor at the start of MAPPO
     features: str = "lidar_orca"  # the actor's feature set (core.observations.FOLLOWER_FEATURE_SETS)
+    static_fraction: float = 0.0  # share of random-arena obstacles that lie still (core.scenario.RandomArena)
     gather_fraction: float = 0.0  # share of random-arena episodes that are gatherings (core.scenario.RandomArena)
     # an episode cut by the time limit is not an end of the task: bootstrap its last reward with
     # gamma V(final observation) (Pardo et al. 2018) instead of counting the cut as an end (False: as before)
@@ -74,6 +75,8 @@ class MAPPOConfig(PPOConfig):
         follower_feature_size(self.features)
         if not (math.isfinite(self.success_hold_s) and self.success_hold_s >= 0.0):  # as FormationTask checks it
             raise ValueError(f"success_hold_s must be a finite number >= 0 s, got {self.success_hold_s!r}")
+        if not (0.0 <= self.static_fraction <= 1.0):
+            raise ValueError(f"static_fraction must be in [0, 1], got {self.static_fraction!r}")
         if not (0.0 <= self.gather_fraction <= 1.0):
             raise ValueError(f"gather_fraction must be in [0, 1], got {self.gather_fraction!r}")
         from .imitation import TEACHERS
@@ -94,6 +97,8 @@ def formation_overrides(cfg) -> dict:
            "formation": {"layout": cfg.layout, "n_followers": cfg.n_followers, "spacing": cfg.spacing}}
     if getattr(cfg, "gather_fraction", 0.0) > 0:  # training only; evaluation draws the arena as shipped
         out["gather_fraction"] = float(cfg.gather_fraction)
+    if getattr(cfg, "static_fraction", 0.0) > 0:  # training only, likewise
+        out["static_fraction"] = float(cfg.static_fraction)
     return out
 
 
