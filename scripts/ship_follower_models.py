@@ -189,7 +189,8 @@ def ship_stages(algo: str, n: int, ev: Path, runs: list[Path], on_shipped: bool 
         lineage.append({"stage": k, "command": side["reproduce"], "steps": side["steps"] - s0,
                         "train_wall_s": round(float(side["train_wall_s"]) - w0, 1),
                         "obstacles": c["n_dynamic_obstacles"], "actor_lr": c["actor_lr"],
-                        "gather_fraction": c.get("gather_fraction", 0.0), "gamma": c["gamma"],
+                        "gather_fraction": c.get("gather_fraction", 0.0), "static_fraction": c.get("static_fraction", 0.0),
+                        "gamma": c["gamma"],
                         "reward_overrides": c.get("reward_overrides", {}),
                         "bootstrap_timeouts": c.get("bootstrap_timeouts", False), "note": note})
         s0, w0 = side["steps"], float(side["train_wall_s"])
