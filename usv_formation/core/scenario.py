@@ -53,7 +53,7 @@ class TargetShip:
     times: np.ndarray
     xy: np.ndarray
     # per track segment, computed once: the heading and velocity that state() looks up (every
-    # world step asks every ship, and recomputing them was a fifth of a ROS sim step)
+    # world step asks every ship, and recomputing them was a seventh of a ROS sim step's CPU)
     _seg_heading: np.ndarray = field(init=False, repr=False, compare=False)
     _seg_velocity: np.ndarray = field(init=False, repr=False, compare=False)
 
@@ -316,7 +316,9 @@ def sample_random_episodes(arena: RandomArena, rng: np.random.Generator, n_episo
     origin heading toward the goal (within +-30 deg), so that episodes differ in geometry, not
     in an arbitrary world offset. Obstacles that would start within ``spawn_clear_radius``
     (plus their radius) of the start or the goal are redrawn. With ``gather_fraction`` 0 the
-    draws are those of a scenario without it.
+    draws are those of a scenario without it. With ``static_fraction`` a share of the obstacles
+    lies still where it would have crossed the line (kept moving where that point is within the
+    spawn clearance); their radii and every other obstacle are the draws without it.
     """
     n_ep, N, D = int(n_episodes), arena.n_dynamic_obstacles, arena.start_goal_distance
     direction = rng.uniform(-math.pi, math.pi, n_ep)
