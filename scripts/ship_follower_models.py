@@ -47,6 +47,7 @@ sys.path.insert(0, str(ROOT))
 
 from usv_formation.core.observations import follower_feature_size  # noqa: E402
 from usv_formation.learn.evaluate import sidecar_summary  # noqa: E402
+from usv_formation.policies.checkpoints import sidecar_features  # noqa: E402
 MODELS = ROOT / "usv_formation" / "models"
 STAGES_6 = [
     (5, "usv-formation train followers --algorithm {a} --followers 6 --obstacles 5 --steps 800000 --out {d}/stage1/{a}_6.pt",
@@ -131,7 +132,7 @@ def _copy_in(algo: str, n: int, src: Path) -> tuple[Path, dict]:
     if src.with_suffix(".history.json").exists():
         shutil.copyfile(src.with_suffix(".history.json"), dst.with_suffix(".history.json"))
     meta = json.loads(src.with_suffix(".json").read_text())
-    features = (meta.get("config") or {}).get("features", "lidar_orca")
+    features = sidecar_features(meta)
     meta["observation"] = (f"{follower_feature_size(features)} features per follower ({features!r}) from its senses only "
                            "(usv_formation/core/observations.py; ORCA's v_new from the own lidar returns, "
                            "core/scan_orca.py)")

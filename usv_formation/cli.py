@@ -186,10 +186,12 @@ def _cmd_train(args) -> int:
     elif args.init:
         state = torch.load(args.init, map_location="cpu", weights_only=True)
         if args.who == "followers":
+            from .policies.checkpoints import sidecar_features
+
             side = Path(args.init).with_suffix(".json")
-            meta = json.loads(side.read_text()) if side.exists() else {}
+            meta = json.loads(side.read_text()) if side.exists() else {}  # a bare .pt: the default features
             try:
-                loaded = trainer.load_init(state, str((meta.get("config") or {}).get("features", "lidar_orca")))
+                loaded = trainer.load_init(state, sidecar_features(meta))
             except ValueError as exc:
                 print(f"usv-formation: error: {exc}", file=sys.stderr)
                 return 2

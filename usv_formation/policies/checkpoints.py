@@ -33,6 +33,12 @@ def read_sidecar(path: str | Path) -> dict:
     return json.loads(side.read_text())
 
 
+def sidecar_features(meta: dict) -> str:
+    """The follower feature set a checkpoint's sidecar names (its training config); ``lidar_orca``
+    for sidecars written before there was a choice."""
+    return str((meta.get("config") or {}).get("features", "lidar_orca"))
+
+
 def shipped_model(name: str) -> Path:
     """Path of a model shipped in ``usv_formation/models`` (e.g. 'gppo_leader.pt')."""
     return MODELS_DIR / name
@@ -131,7 +137,7 @@ class FollowerActorNet:
         meta = read_sidecar(path)
         self.meta = meta
         self.n_followers = int(n_followers if n_followers is not None else meta["config"]["n_followers"])
-        self.features = str((meta.get("config") or {}).get("features", "lidar_orca"))
+        self.features = sidecar_features(meta)
         self.n_obs = follower_feature_size(self.features)
         self.actor = GaussianGRUActor(self.n_obs, 2, int(meta.get("hidden", 128)))
         state = torch.load(path, map_location="cpu", weights_only=True)
