@@ -195,3 +195,73 @@ def test_a_success_hold_ends_the_episode_only_after_the_formation_stayed_formed_
     assert max(errs1[k0:]) < 2.0  # formed (d_e^2) all the while
     with pytest.raises(ValueError, match="success_hold_s"):
         FormationTask("triangle_static", 1, success_hold_s=-1.0)
+
+
+def _hexagon_at_rest(task, offset_m: float, surge: float = 0.0):
+    """Put the hexagon's followers ``offset_m`` beside their places (along +x), heading north at
+    ``surge`` m/s, the leader at rest on its start (which is its goal)."""
+    from usv_formation.core import formation as fm
+
+    w = task.world
+    sc = w.scenario
+    eta = w.vessels.eta.copy()
+    eta[0, 0] = sc.leader_start
+    places = fm.expected_positions(sc.leader_start[:2], sc.leader_start[2], sc.offsets_d, sc.offsets_theta)
+    eta[0, 1:, :2] = places + np.array([offset_m, 0.0])
+    eta[0, 1:, 2] = sc.leader_start[2]
+    nu = np.zeros_like(eta)
+    nu[0, 1:, 0] = surge
+    w.vessels.reset(eta, nu)
+    w.sense(None)
+
+
+@pytest.mark.parametrize("offset_m, surge, park_error, succeeds", [
+    (1.5, 0.0, 0.0, True),   # within d_e^2 = 2 m: the paper's end
+    (1.5, 0.0, 1.0, False),  # not within the park's 1 m
+    (0.5, 0.0, 1.0, True),   # parked
+    (0.5, 1.0, 1.0, False),  # in place but still under way at 1 m/s
+])
+def test_a_station_keeping_episode_with_park_error_succeeds_only_once_every_follower_is_parked(
+        offset_m, surge, park_error, succeeds):
+    """``park_error`` / ``park_speed`` (a training option): where the leader holds station
+    (Fig. 10's hexagon, cruise_speed 0), formed means within park_error m and below park_speed."""
+    task = FormationTask("hexagon", 1, auto_reset=False, park_error=park_error, park_speed=0.2)
+    task.reset()
+    _hexagon_at_rest(task, offset_m, surge)
+    _, _, term, _, info = task.step(np.zeros((1, 6, 2)))  # rudder 0, speed 0: a hull at rest stays put
+    assert bool(info["success"][0]) is succeeds
+    assert bool(term[0]) is succeeds
+
+
+def test_park_error_leaves_an_episode_with_a_moving_leader_as_it_was():
+    """The triangle (the leader cruising at 4 m/s) succeeds in the same step with and without
+    ``park_error``: the option acts only where the leader holds station."""
+    ends = []
+    for park in (0.0, 1.0):
+        task = FormationTask("triangle_static", 1, auto_reset=False, park_error=park)
+        ctrl = engine_followers("forca", task.world)
+        for k in range(700):
+            _, _, term, trunc, info = task.step(ctrl())
+            if term[0] or trunc[0]:
+                break
+        assert info["success"][0], info
+        ends.append(k)
+    assert ends[0] == ends[1]
+    for bad in ({"park_error": -1.0}, {"park_speed": math.nan}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            FormationTask("triangle_static", 1, **bad)
+
+
+def test_the_world_marks_the_gathering_episodes():
+    from usv_formation.core.scenario import sample_random_episodes
+    from usv_formation.core.world import World
+    from usv_formation.core.scenario import load_scenario
+
+    sc = load_scenario("random_arena", {"gather_fraction": 0.5, "n_dynamic_obstacles": 2,
+                                        "formation": {"layout": "ring", "n_followers": 3, "spacing": 20.0}})
+    w = World(sc, 8, with_followers=True)
+    w.reset(seeds=np.arange(8))
+    drawn = np.concatenate([sample_random_episodes(sc.random, np.random.default_rng([s]), 1)["gather"]
+                            for s in range(8)])
+    np.testing.assert_array_equal(w.gather, drawn)
+    assert drawn.any() and not drawn.all()

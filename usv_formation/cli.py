@@ -176,7 +176,8 @@ def _cmd_train(args) -> int:
                           gamma=args.gamma, lr_schedule=args.lr_schedule, features=args.features,
                           gather_fraction=args.gather_fraction, static_fraction=args.static_fraction,
                           bootstrap_timeouts=args.bootstrap_timeouts,
-                          success_hold_s=args.success_hold)
+                          success_hold_s=args.success_hold, park_error=args.park_error,
+                          park_speed=args.park_speed)
         if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
             cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
         trainer = MAPPOTrainer(cfg)
@@ -477,6 +478,11 @@ def main(argv=None) -> int:
     t.add_argument("--success-hold", type=float, default=0.0,
                    help="followers: seconds the formation must stay formed before a training episode ends as a "
                         "success (0: the moment it forms, as evaluation counts it)")
+    t.add_argument("--park-error", type=float, default=0.0, metavar="M",
+                   help="followers: a gathering (the leader holding station) succeeds only once every follower is "
+                        "within M m of its place and below --park-speed (ours; 0: within d_e^2, as evaluation counts it)")
+    t.add_argument("--park-speed", type=float, default=0.2, metavar="MPS",
+                   help="followers: the speed below which a follower counts as parked (with --park-error)")
     t.add_argument("--bootstrap-timeouts", action="store_true",
                    help="followers: bootstrap an episode cut by the time limit with the critic's value instead of counting it as an end")
     t.add_argument("--seed", type=int, default=0)

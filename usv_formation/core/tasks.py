@@ -152,7 +152,8 @@ class FormationTask(_Task):
     def __init__(self, scenario: str | Scenario = "random_arena", n_envs: int = 1, *, seed: int = 0,
                  overrides=None, reward_params: FollowerRewardParams | None = None, auto_reset: bool = True,
                  leader_controller: Callable[[World], np.ndarray] | None = None, disturbance: str | None = None,
-                 observations: bool = True, features: str = "lidar_orca", success_hold_s: float = 0.0):
+                 observations: bool = True, features: str = "lidar_orca", success_hold_s: float = 0.0,
+                 park_error: float = 0.0, park_speed: float = 0.2):
         sc = self._scenario(scenario, overrides)
         self.world = World(sc, n_envs, with_followers=True, seed=seed, disturbance=disturbance)
         if not (math.isfinite(success_hold_s) and success_hold_s >= 0.0):
@@ -161,6 +162,16 @@ class FormationTask(_Task):
         # collision) before the episode ends as a success; 0: the moment it forms (the paper's
         # end, and evaluation's); training may ask for more so that holding the places is learned
         self.success_hold_steps = int(round(success_hold_s / self.world.dt))
+        for name, value in (("park_error", park_error), ("park_speed", park_speed)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        # ours, off (0) by default: where the leader holds station (a gathering episode, or a
+        # scenario with cruise_speed 0 such as Fig. 10's hexagon), "formed" means parked, every
+        # follower within park_error m of its place and slower than park_speed m/s. Ending such an
+        # episode the moment the followers come within d_e^2 = 2 m (the paper's end) stops them
+        # being trained on the stop itself: they arrive at 1-2 m/s and end up 0.5-2.5 m off.
+        self.park_error, self.park_speed = float(park_error), float(park_speed)
+        self.station_keeping = self.world.scenario.cruise_speed == 0.0
         self.formed_steps = np.zeros(n_envs, dtype=np.int64)
         self.rp = reward_params or load_reward_params()[1]
         self.auto_reset = auto_reset
@@ -227,6 +238,9 @@ class FormationTask(_Task):
         reward, parts = follower_reward(o["follower_error"], v_new, o["speed"][:, 1:], d_m, collided[:, 1:], self.rp)
         any_collision = collided.any(axis=-1)
         formed = (o["follower_error"] < self.rp.max_error).all(axis=-1)
+        if self.park_error > 0:
+            parked = ((o["follower_error"] < self.park_error) & (o["speed"][:, 1:] < self.park_speed)).all(axis=-1)
+            formed = np.where(w.gather | self.station_keeping, parked, formed)
         held = self.leader_reached & formed & ~any_collision
         self.formed_steps = np.where(held, self.formed_steps + 1, 0)
         success = held & (self.formed_steps > self.success_hold_steps)

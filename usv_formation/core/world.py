@@ -137,6 +137,8 @@ class World:
         self.obs: dict[str, np.ndarray] = {}
         self._seed = seed
         self.episode = np.zeros(E, dtype=np.int64)
+        # per environment: this episode is a gathering (core.scenario.RandomArena.gather_fraction)
+        self.gather = np.zeros(E, dtype=bool)
         self._resets = 0
         self.reset()
 
@@ -184,6 +186,7 @@ class World:
             self.circles[idx, k0:k0 + mc.shape[1]] = mc[..., :3]
             self.circle_vel[idx, k0:k0 + mc.shape[1]] = mc[..., 3:]
         self.start[idx], self.goal[idx] = start, goal
+        self.gather[idx] = gather
         eta[idx, 0] = start
         if F:
             if sc.followers_start is not None:

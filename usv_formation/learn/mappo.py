@@ -63,6 +63,10 @@ class MAPPOConfig(PPOConfig):
     # training only: the formation must hold this long before an episode ends as a success (0:
     # the moment it forms, as in evaluation); without it nothing after the end is ever trained
     success_hold_s: float = 0.0
+    # training only (core.tasks.FormationTask): a gathering succeeds only once every follower is
+    # parked, within park_error m of its place and below park_speed m/s (0: within d_e^2, as evaluation)
+    park_error: float = 0.0
+    park_speed: float = 0.2
 
     def validate(self) -> None:
         super().validate()
@@ -75,6 +79,10 @@ class MAPPOConfig(PPOConfig):
         follower_feature_size(self.features)
         if not (math.isfinite(self.success_hold_s) and self.success_hold_s >= 0.0):  # as FormationTask checks it
             raise ValueError(f"success_hold_s must be a finite number >= 0 s, got {self.success_hold_s!r}")
+        for name in ("park_error", "park_speed"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if not (0.0 <= self.static_fraction <= 1.0):
             raise ValueError(f"static_fraction must be in [0, 1], got {self.static_fraction!r}")
         if not (0.0 <= self.gather_fraction <= 1.0):
@@ -109,7 +117,8 @@ def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True, ob
     task = FormationTask(cfg.scenario, n_envs, seed=seed, reward_params=fp, auto_reset=auto_reset,
                          overrides=formation_overrides(cfg), observations=observations, disturbance=disturbance,
                          features=getattr(cfg, "features", "lidar_orca"),
-                         success_hold_s=getattr(cfg, "success_hold_s", 0.0))
+                         success_hold_s=getattr(cfg, "success_hold_s", 0.0),
+                         park_error=getattr(cfg, "park_error", 0.0), park_speed=getattr(cfg, "park_speed", 0.2))
     if cfg.leader == "gppo":  # the trained leader driving the virtual leader (policies.leaders: speed, slow-down, hold)
         from ..policies import LeaderContext
         from ..policies.engine import EngineLeader
