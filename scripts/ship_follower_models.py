@@ -193,7 +193,10 @@ def ship_stages(algo: str, n: int, ev: Path, runs: list[Path], on_shipped: bool 
                         "gather_fraction": c.get("gather_fraction", 0.0), "static_fraction": c.get("static_fraction", 0.0),
                         "gamma": c["gamma"],
                         "reward_overrides": c.get("reward_overrides", {}),
-                        "bootstrap_timeouts": c.get("bootstrap_timeouts", False), "note": note})
+                        "bootstrap_timeouts": c.get("bootstrap_timeouts", False),
+                        **({"park_error": c["park_error"], "park_speed": c.get("park_speed", 0.2)}
+                           if c.get("park_error") else {}),
+                        "note": note})
         s0, w0 = side["steps"], float(side["train_wall_s"])
     dst, meta = _copy_in(algo, n, runs[-1])
     meta["lineage"] = lineage

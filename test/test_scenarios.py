@@ -214,3 +214,25 @@ def test_static_fraction_stills_obstacles_where_they_would_cross_and_leaves_the_
     # the option is checked where the arena is read
     with pytest.raises(Exception, match="static_fraction"):
         load_scenario("random_arena", {"static_fraction": 1.5})
+
+
+def test_a_scenario_park_error_is_read_and_only_allowed_where_the_leader_holds_station():
+    """``formation.park_error`` / ``park_speed``: 0 and 0.2 by default (the paper's end), read where
+    the leader holds station (cruise_speed 0), a named error where it cruises."""
+    from usv_formation.core.scenario import load_scenario, parse_scenario
+    from usv_formation.core.params import ParameterError, load_ros_params
+    from usv_formation.core.scenario import scenario_path
+
+    assert load_scenario("triangle_static").park_error == 0.0
+    assert load_scenario("triangle_static").park_speed == 0.2
+    raw = dict(load_ros_params(scenario_path("hexagon"))["scenario"])
+    raw["formation"] = {**raw["formation"], "park_error": 1.0, "park_speed": 0.1}
+    sc = parse_scenario(raw)
+    assert (sc.park_error, sc.park_speed) == (1.0, 0.1)
+    raw["leader"] = {**raw["leader"], "cruise_speed": 4.0}
+    with pytest.raises(ParameterError, match=r"scenario\.formation\.park_error.*cruise_speed"):
+        parse_scenario(raw)
+    raw["leader"]["cruise_speed"] = 0.0
+    raw["formation"]["park_speed"] = -1.0
+    with pytest.raises(ParameterError, match=r"park_speed"):
+        parse_scenario(raw)

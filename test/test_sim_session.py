@@ -206,3 +206,34 @@ def test_paced_lockstep_steps_at_the_pace_tick_and_counts_no_miss_for_a_late_ans
     assert sim.total_steps == 3 and sim.misses == [0, 0, 0, 1]
     with pytest.raises(SimConfigError, match="parameter 'max_rate_hz'.*out of range"):
         check_value("max_rate_hz", -1.0)
+
+
+@pytest.mark.parametrize("park_error, offset_m, surge, outcome", [
+    (0.0, 1.5, 0.0, "success"),   # the paper's end: within d_e^2 = 2 m
+    (1.0, 1.5, 0.0, "running"),   # the scenario's park: not within 1 m yet
+    (1.0, 0.5, 1.0, "running"),   # in place but under way
+    (1.0, 0.5, 0.0, "success"),   # parked
+])
+def test_the_sims_outcome_takes_the_scenarios_park(park_error, offset_m, surge, outcome):
+    """sim_node ends a station-keeping episode as core.tasks.FormationTask does (its park_error)."""
+    import dataclasses
+
+    import numpy as np
+
+    from usv_formation.core import formation as fm
+    from usv_formation.ros.sim_session import OUTCOME_RUNNING
+
+    s = SimSession(_config(scenario="hexagon"), FakeIO(), NAMES)
+    s.scenario = sc = dataclasses.replace(s.scenario, park_error=park_error)
+    w = s.world
+    eta = w.vessels.eta.copy()
+    eta[0, 0] = sc.leader_start
+    eta[0, 1:, :2] = fm.expected_positions(sc.leader_start[:2], sc.leader_start[2], sc.offsets_d,
+                                           sc.offsets_theta) + np.array([offset_m, 0.0])
+    eta[0, 1:, 2] = sc.leader_start[2]
+    nu = np.zeros_like(eta)
+    nu[0, 1:, 0] = surge
+    w.vessels.reset(eta, nu)
+    w.sense(None)
+    got = s._check_outcome()
+    assert got == (OUTCOME_RUNNING if outcome == "running" else outcome)

@@ -265,3 +265,18 @@ def test_the_world_marks_the_gathering_episodes():
                             for s in range(8)])
     np.testing.assert_array_equal(w.gather, drawn)
     assert drawn.any() and not drawn.all()
+
+
+def test_a_scenario_that_sets_park_error_ends_its_episodes_on_the_park():
+    """FormationTask's ``park_error=None`` takes the scenario's ``formation.park_error``."""
+    import dataclasses
+
+    from usv_formation.core.scenario import load_scenario
+
+    sc = dataclasses.replace(load_scenario("hexagon"), park_error=1.0)
+    for park_error, succeeds in ((None, False), (0.0, True)):  # the scenario's 1 m; 0: d_e^2
+        task = FormationTask(sc, 1, auto_reset=False, park_error=park_error)
+        task.reset()
+        _hexagon_at_rest(task, 1.5)
+        _, _, term, _, info = task.step(np.zeros((1, 6, 2)))
+        assert bool(info["success"][0]) is succeeds

@@ -123,6 +123,12 @@ class Scenario:
     extra: Mapping[str, Any] = field(default_factory=dict)
     geo_origin: tuple[float, float] | None = None  # (lat, lon) in degrees (WGS-84) of x = y = 0
     start_clock: str = ""  # the local clock time at t = 0 (ISO 8601), for reports of real-traffic runs
+    # ours (0: the paper's end, every follower within d_e^2): where the leader holds station
+    # (cruise_speed 0), the formation counts as formed only once every follower is parked, within
+    # park_error m of its place and below park_speed m/s (Fig. 10: the followers slow to 0 m/s,
+    # the error goes to 0; formation.park_error / park_speed in the scenario file)
+    park_error: float = 0.0
+    park_speed: float = 0.2
 
     @property
     def max_circles(self) -> int:
@@ -251,6 +257,11 @@ def parse_scenario(sc: Mapping[str, Any], source: str = "") -> Scenario:
     if len(fs) not in (0, n_f):
         raise ParameterError(f"parameter {fw + 'followers_start'!r} must give {n_f} poses (x, y, yaw_deg), got {len(fs)}")
     followers_start = np.array([_pose(p) for p in fs]) if len(fs) else None
+    park_error = get_float(form, "park_error", where=fw, low=0.0, default=0.0)
+    park_speed = get_float(form, "park_speed", where=fw, low=0.0, low_inclusive=False, default=0.2)
+    if park_error and cruise:
+        raise ParameterError(f"parameter {fw + 'park_error'!r} ({park_error}) is for a leader that holds station; "
+                             f"{lw + 'cruise_speed'!r} is {cruise} (allowed with park_error: 0)")
 
     obs = sc.get("obstacles", {}) or {}
     if not isinstance(obs, Mapping):
@@ -304,6 +315,7 @@ def parse_scenario(sc: Mapping[str, Any], source: str = "") -> Scenario:
         n_followers=n_f, spacing=spacing, offsets_d=d, offsets_theta=theta, followers_start=followers_start,
         circles=circles, moving_circles=moving, polygons=tuple(polygons), coastlines=tuple(coastlines),
         target_ships=ships, random=random, source=source, geo_origin=geo_origin, start_clock=start_clock,
+        park_error=park_error, park_speed=park_speed,
     )
 
 

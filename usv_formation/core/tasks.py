@@ -153,7 +153,7 @@ class FormationTask(_Task):
                  overrides=None, reward_params: FollowerRewardParams | None = None, auto_reset: bool = True,
                  leader_controller: Callable[[World], np.ndarray] | None = None, disturbance: str | None = None,
                  observations: bool = True, features: str = "lidar_orca", success_hold_s: float = 0.0,
-                 park_error: float = 0.0, park_speed: float = 0.2):
+                 park_error: float | None = None, park_speed: float | None = None):
         sc = self._scenario(scenario, overrides)
         self.world = World(sc, n_envs, with_followers=True, seed=seed, disturbance=disturbance)
         if not (math.isfinite(success_hold_s) and success_hold_s >= 0.0):
@@ -162,11 +162,13 @@ class FormationTask(_Task):
         # collision) before the episode ends as a success; 0: the moment it forms (the paper's
         # end, and evaluation's); training may ask for more so that holding the places is learned
         self.success_hold_steps = int(round(success_hold_s / self.world.dt))
+        park_error = sc.park_error if park_error is None else park_error
+        park_speed = sc.park_speed if park_speed is None else park_speed
         for name, value in (("park_error", park_error), ("park_speed", park_speed)):
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        # ours, off (0) by default: where the leader holds station (a gathering episode, or a
-        # scenario with cruise_speed 0 such as Fig. 10's hexagon), "formed" means parked, every
+        # ours, off (0) unless the scenario sets it (None: the scenario's): where the leader holds
+        # station (a gathering episode, or a scenario with cruise_speed 0), "formed" means parked, every
         # follower within park_error m of its place and slower than park_speed m/s. Ending such an
         # episode the moment the followers come within d_e^2 = 2 m (the paper's end) stops them
         # being trained on the stop itself: they arrive at 1-2 m/s and end up 0.5-2.5 m off.

@@ -118,7 +118,7 @@ def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True, ob
                          overrides=formation_overrides(cfg), observations=observations, disturbance=disturbance,
                          features=getattr(cfg, "features", "lidar_orca"),
                          success_hold_s=getattr(cfg, "success_hold_s", 0.0),
-                         park_error=getattr(cfg, "park_error", 0.0), park_speed=getattr(cfg, "park_speed", 0.2))
+                         park_error=getattr(cfg, "park_error", None), park_speed=getattr(cfg, "park_speed", None))
     if cfg.leader == "gppo":  # the trained leader driving the virtual leader (policies.leaders: speed, slow-down, hold)
         from ..policies import LeaderContext
         from ..policies.engine import EngineLeader

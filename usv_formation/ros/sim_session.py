@@ -375,6 +375,9 @@ class SimSession:
         if o["collided"][0].any():
             return "collision"
         formed = True if not w.n_followers else bool((o["follower_error"][0] < self.max_error).all())
+        sc = self.scenario
+        if w.n_followers and sc.park_error > 0 and sc.cruise_speed == 0:  # as core.tasks.FormationTask
+            formed = bool(((o["follower_error"][0] < sc.park_error) & (o["speed"][0, 1:] < sc.park_speed)).all())
         if self.leader_reached and formed:
             return "success"
         if w.t[0] >= self.scenario.duration - 1e-9:
