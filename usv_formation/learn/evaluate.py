@@ -141,7 +141,8 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
                        episodes: int = 500, seed: int = 10_000, leader: str = "gppo", leader_model: str | None = None,
                        layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena",
                        baseline_params=None, slow_speed: float = 0.5, disturbance: str | None = None,
-                       policy_options: dict | None = None) -> dict:
+                       policy_options: dict | None = None, gather_fraction: float = 0.0,
+                       park_error: float | None = None, park_speed: float | None = None) -> dict:
     """Run ``episodes`` formation episodes (episode k on seed + k) with the followers driven by
     ``policy`` ('mha_mappo' / 'mappo' with ``model``, or 'forca', 'fapf') behind the ``leader``
     ('gppo': the shipped or given G-PPO model; 'los'). Success: the leader at its goal and every
@@ -150,7 +151,13 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     ``disturbance``: a set of ``params/disturbance.yaml`` ('calm', 'verification'); default the
     scenario's (calm). ``policy_options``: the policy's options (its node parameters, e.g.
     ``{"safety_m": 6.0}`` for 'mpc'). ``failures``: one record per failed episode (:func:`classify_failure`; ``slow_speed`` m/s
-    separates a follower hit while nearly stopped from one hit under way)."""
+    separates a follower hit while nearly stopped from one hit under way).
+
+    ``gather_fraction`` (random arenas; 0 as shipped): that share of the episodes are gatherings,
+    the leader holding station among followers 40-90 m out (Fig. 10's task); ``park_error`` /
+    ``park_speed``: such an episode succeeds only once every follower is within park_error m of
+    its place and below park_speed m/s (:class:`usv_formation.core.tasks.FormationTask`; None: the
+    scenario's, 0 off). ``bench/follower_parking.py`` measures the park with them."""
     from types import SimpleNamespace
 
     from ..policies import FOLLOWER_POLICIES as REGISTRY, FollowerContext
@@ -160,7 +167,8 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     if policy not in FOLLOWER_POLICIES:
         raise ValueError(f"policy {policy!r} is unknown; allowed: {list(FOLLOWER_POLICIES)}")
     cfg = SimpleNamespace(reward_overrides={}, scenario=scenario, n_dynamic_obstacles=obstacles, layout=layout,
-                          n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "")
+                          n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "",
+                          gather_fraction=float(gather_fraction), park_error=park_error, park_speed=park_speed)
     # every follower policy acts on the senses (as in its node): the task's own features would go unused
     task = make_formation_task(cfg, episodes, seed, auto_reset=False, observations=False, disturbance=disturbance)
     task.reset(seeds=seed + np.arange(episodes))
