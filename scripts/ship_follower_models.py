@@ -25,10 +25,10 @@ the DAgger from the MPC teacher and MAPPO in one run): its lineage is that comma
 the run's own sidecar (``reproduce``), and ``EVAL.json`` an ``evaluate --json`` of exactly
 these weights.
 
-``TRAIN_DIR`` is the script's output folder (``stage3/`` holds the 6-follower model after its
-three stages, ``f2/``..``f4/`` the 2-4 follower models). The shipped sidecar is the training
-run's own, plus ``lineage`` (each stage's command, steps and wall time, read from the run's
-history), ``reproduce`` (the one command that trains them all) and ``sha256`` of the weights.
+``TRAIN_DIR`` is the script's output folder (``stage1/``..``stage4/`` the 6-follower model's
+four runs, ``stage4/`` the model; ``f2/``..``f4/`` the 2-4 follower models where trained). The shipped sidecar is the training
+run's own, plus ``lineage`` (each stage's command, steps and wall time, read from each run's
+sidecar), ``reproduce`` (the one command that trains them all) and ``sha256`` of the weights.
 With ``EVAL_DIR``, the evaluation JSON ``new_<algorithm>_<F>.json`` written by
 ``usv-formation evaluate --json`` for exactly these weights goes in as
 ``evaluation_<F>_followers`` (with the command that produced it).
@@ -49,65 +49,62 @@ from usv_formation.core.observations import follower_feature_size  # noqa: E402
 from usv_formation.learn.evaluate import sidecar_summary  # noqa: E402
 from usv_formation.policies.checkpoints import sidecar_features  # noqa: E402
 MODELS = ROOT / "usv_formation" / "models"
-STAGES_6 = [
-    (5, "usv-formation train followers --algorithm {a} --followers 6 --obstacles 5 --steps 800000 --out {d}/stage1/{a}_6.pt",
-     "DAgger from F-ORCA on the senses (4 x 128 steps x 64 envs), then 800 k steps at 5 obstacles"),
-    (10, "usv-formation train followers --algorithm {a} --followers 6 --obstacles 10 --steps 1600000 --resume {d}/stage1/{a}_6.pt --out {d}/stage1/{a}_6.pt",
-     "resumed (weights, optimiser, counters) with 10 dynamic obstacles"),
-    (5, "usv-formation train followers --algorithm {a} --followers 6 --obstacles 5 --steps 2400000 --lr 1e-4 --resume {d}/stage3/{a}_6.pt --out {d}/stage3/{a}_6.pt",
-     "a copy of stage 2's checkpoint resumed at 5 obstacles with lr 1e-4 (actor and critic)"),
-]
 
 
 def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def stage_rows(history: list[dict]) -> list[tuple[int, float]]:
-    """(steps, wall_s) at the end of each stage: the history's rows, split where the obstacle count
-    changes and, for the last stage, at its end (wall_s is cumulative over resumes)."""
-    ends, prev = [], None
-    for i, r in enumerate(history):
-        if prev is not None and r["obstacles"] != prev["obstacles"]:
-            ends.append((prev["steps"], prev["wall_s"]))
-        prev = r
-    ends.append((history[-1]["steps"], history[-1]["wall_s"]))
-    return ends
+def _stage(k: int, side: dict, steps: int, wall: float, note: str) -> dict:
+    """One lineage entry from a training run's sidecar (its own command and config)."""
+    if not side.get("reproduce"):
+        raise SystemExit(f"stage {k}: its sidecar records no 'reproduce' command: it was not made by the CLI")
+    c = side["config"]
+    return {"stage": k, "command": side["reproduce"], "steps": int(steps), "train_wall_s": round(float(wall), 1),
+            "obstacles": c["n_dynamic_obstacles"], "actor_lr": c["actor_lr"],
+            "gather_fraction": c.get("gather_fraction", 0.0), "static_fraction": c.get("static_fraction", 0.0),
+            "gamma": c["gamma"], "reward_overrides": c.get("reward_overrides", {}),
+            "bootstrap_timeouts": c.get("bootstrap_timeouts", False),
+            **({"park_error": c["park_error"], "park_speed": c.get("park_speed", 0.2)} if c.get("park_error") else {}),
+            "note": note}
 
 
 def ship(algo: str, train: Path, evals: Path | None) -> None:
-    reproduce = f"bash scripts/train_followers.sh {algo} out/followers_{algo}"
-    six = train / "stage3" / f"{algo}_6.pt"
-    hist = json.loads(six.with_suffix(".history.json").read_text())
-    ends = stage_rows(hist)
-    if len(ends) != 3:
-        raise SystemExit(f"{six}: expected 3 stages in its history, found {len(ends)}")
+    """The models of one ``scripts/train_followers.sh ALGORITHM TRAIN_DIR``: the 6-follower model
+    of stage 4 (stages 1-3 are resumes of one run, stage 4 a fine-tune of stage 3 by ``--init``)
+    and, where they were trained, the 2-4 follower models from it."""
+    reproduce = f"bash scripts/train_followers.sh {algo} {train}"
+    sides = [json.loads((train / f"stage{k}" / f"{algo}_6.json").read_text()) for k in (1, 2, 3, 4)]
+    notes = ["DAgger from the MPC teacher, then MAPPO (train_wall_s: the MAPPO part)",
+             "resumed (weights, optimiser, counters) from a copy of the stage before",
+             "resumed (weights, optimiser, counters) from a copy of the stage before",
+             "fine-tuned (--init) from stage 3: its actor and critic, a fresh optimiser and counters"]
     lineage, s0, w0 = [], 0, 0.0
-    for k, ((_, cmd, note), (steps, wall)) in enumerate(zip(STAGES_6, ends), start=1):
-        lineage.append({"stage": k, "command": cmd.format(a=algo, d=f"out/followers_{algo}"), "steps": steps - s0,
-                        "train_wall_s": round(wall - w0, 1), "note": note})
-        s0, w0 = steps, wall
-    models = {6: (six, lineage)}
+    for k, (side, note) in enumerate(zip(sides[:3], notes), start=1):  # cumulative counters over the resumes
+        if side["steps"] <= s0:
+            raise SystemExit(f"stage {k}: {side['steps']} steps, not more than the stage before ({s0}): not its resume")
+        lineage.append(_stage(k, side, side["steps"] - s0, float(side["train_wall_s"]) - w0, note))
+        s0, w0 = side["steps"], float(side["train_wall_s"])
+    lineage.append(_stage(4, sides[3], sides[3]["steps"], sides[3]["train_wall_s"], notes[3]))
+    models = {6: (train / "stage4" / f"{algo}_6.pt", lineage)}
     for n in (2, 3, 4):
         p = train / f"f{n}" / f"{algo}_{n}.pt"
+        if not p.is_file():
+            continue
         side = json.loads(p.with_suffix(".json").read_text())
-        models[n] = (p, [{"stage": 1, "command": f"({algo}_6_followers, stages 1-3)",
-                          "note": "actor initialised from the 6-follower model"},
-                         {"stage": 2, "command": f"usv-formation train followers --algorithm {algo} --followers {n} "
-                                                 f"--obstacles 5 --steps 150000 --init out/followers_{algo}/stage3/{algo}_6.pt "
-                                                 f"--out out/followers_{algo}/f{n}/{algo}_{n}.pt",
-                          "steps": side["steps"], "train_wall_s": round(side["train_wall_s"], 1),
-                          "note": "150 k steps with n followers from the 6-follower actor"}])
+        models[n] = (p, lineage + [_stage(5, side, side["steps"], side["train_wall_s"],
+                                          f"{n} followers started (--init) from stage 4: its actor, its critic where "
+                                          "the shapes fit, a fresh optimiser and counters")])
     for n, (src, lin) in models.items():
         dst, meta = _copy_in(algo, n, src)
         meta["lineage"] = lin
         meta["reproduce"] = reproduce
         meta.pop("earlier_attempts", None)
+        for k in [k for k in meta if k.startswith("evaluation_")]:
+            meta.pop(k)
         ev = evals / f"new_{algo}_{n}.json" if evals else None
         if ev is not None and ev.exists():
             meta[f"evaluation_{n}_followers"] = _evaluation(algo, n, src, ev, meta["sha256"])
-        else:
-            meta.pop(f"evaluation_{n}_followers", None)
         dst.with_suffix(".json").write_text(json.dumps(meta, indent=2))
         print(f"shipped {dst} ({meta['sha256'][:12]})")
 
@@ -183,20 +180,10 @@ def ship_stages(algo: str, n: int, ev: Path, runs: list[Path], on_shipped: bool 
             raise SystemExit(f"{r.with_suffix('.json')} records no 'reproduce' command: it was not made by the CLI")
         if side["steps"] <= s0:
             raise SystemExit(f"{r}: {side['steps']} steps, not more than the stage before ({s0}): not its resume")
-        c = side["config"]
         note = (base_note if i == 0 and on_shipped else
                 "DAgger from the teacher, then MAPPO (train_wall_s: the MAPPO part)" if i == 0 else
                 "resumed (weights, optimiser, counters) from a copy of the stage before")
-        lineage.append({"stage": k, "command": side["reproduce"], "steps": side["steps"] - s0,
-                        "train_wall_s": round(float(side["train_wall_s"]) - w0, 1),
-                        "obstacles": c["n_dynamic_obstacles"], "actor_lr": c["actor_lr"],
-                        "gather_fraction": c.get("gather_fraction", 0.0), "static_fraction": c.get("static_fraction", 0.0),
-                        "gamma": c["gamma"],
-                        "reward_overrides": c.get("reward_overrides", {}),
-                        "bootstrap_timeouts": c.get("bootstrap_timeouts", False),
-                        **({"park_error": c["park_error"], "park_speed": c.get("park_speed", 0.2)}
-                           if c.get("park_error") else {}),
-                        "note": note})
+        lineage.append(_stage(k, side, side["steps"] - s0, float(side["train_wall_s"]) - w0, note))
         s0, w0 = side["steps"], float(side["train_wall_s"])
     dst, meta = _copy_in(algo, n, runs[-1])
     meta["lineage"] = lineage
