@@ -9,7 +9,8 @@ is tried in seconds before it is tried over ROS. Per scenario: the outcome and i
 the leader home and every follower within d_e^2 = 2 m), each follower's distance to its place,
 speed and clearance then, and, with
 ``--after-s``, the same ``--after-s`` seconds later with the run continued: Fig. 10 asks for
-followers that park (within 1 m, below 0.2 m/s), which the episode's end does not test.
+followers that park (within 1 m, below 0.2 m/s), which the episode's end does not test unless the
+scenario's ``formation.park_error`` (or ``--park-error``) makes the park its end.
 
 ``--scenarios panama --after-s 0`` with a 3-follower ``--model`` is the check to make before
 shipping one (``test/test_panama.py`` runs it with the shipped model): the random training
@@ -29,6 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from usv_formation.core.scenario import load_scenario  # noqa: E402
 from usv_formation.core.senses import follower_senses  # noqa: E402
 from usv_formation.core.tasks import FormationTask  # noqa: E402
 from usv_formation.policies import FOLLOWER_POLICIES, FollowerContext, LeaderContext  # noqa: E402
@@ -37,8 +39,9 @@ from usv_formation.policies.leaders import GPPOPolicy  # noqa: E402
 
 
 def run(scenario: str, policy: str, model: str | None, after_s: float, seed: int = 0,
-        disturbance: str | None = None) -> dict:
-    task = FormationTask(scenario, 1, seed=seed, auto_reset=False, observations=False, disturbance=disturbance)
+        disturbance: str | None = None, park_error: float | None = None) -> dict:
+    task = FormationTask(scenario, 1, seed=seed, auto_reset=False, observations=False, disturbance=disturbance,
+                         park_error=park_error if park_error is None or load_scenario(scenario).cruise_speed == 0 else 0.0)
     w = task.world
     task.leader = EngineLeader(GPPOPolicy(LeaderContext.from_world(w), 1), w)
     task.reset(seeds=np.array([seed]))
@@ -75,9 +78,13 @@ def main(argv=None) -> int:
     ap.add_argument("--after-s", type=float, default=30.0, help="s to go on after a success (0: stop there)")
     ap.add_argument("--disturbance", default=None, choices=["calm", "verification"],
                     help="the sea (default: the scenario's own, calm for the shipped ones)")
+    ap.add_argument("--park-error", type=float, default=None, metavar="M",
+                    help="end a scenario whose leader holds station (hexagon) only once every follower is within M m "
+                         "of its place and below 0.2 m/s (default: the scenario's formation.park_error)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
-    rows = [run(s, a.policy, a.model, a.after_s, disturbance=a.disturbance) for s in a.scenarios.split(",")]
+    rows = [run(s, a.policy, a.model, a.after_s, disturbance=a.disturbance, park_error=a.park_error)
+            for s in a.scenarios.split(",")]
     for r in rows:
         print(json.dumps(r))
     if a.json:

@@ -609,6 +609,7 @@ def test_trajectory_from_bag_feeds_summary_and_plot(tmp_path):
     assert traj.scenario.leader_goal.tolist() == [100.0, 0.0]
     s = summarize(traj)
     assert s["time_s"] == 2.5 and s["final_follower_error_m"] == [pytest.approx(1.5)]
+    assert s["final_follower_speed_mps"] == [pytest.approx(math.hypot(2.0, 0.1))]  # surge 2.0, sway 0.1 m/s
     assert plot_run(traj, tmp_path / "run.png").stat().st_size > 10_000
     # the same world recorded under a namespace is found by itself
     ns_items = [(tp if tp == "/clock" else "/w1" + tp, m, t) for tp, m, t in _run_items(n_steps=6)]

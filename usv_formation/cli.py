@@ -79,6 +79,8 @@ def _print_summary(summary) -> None:
     if summary["min_follower_separation_m"] is not None:
         print(f"  min follower-follower centre distance: {summary['min_follower_separation_m']:.1f} m")
     print("  final formation error per follower: " + ", ".join(f"{x:.2f}" for x in summary["final_follower_error_m"]) + " m")
+    if summary.get("final_follower_speed_mps"):
+        print("  final speed per follower: " + ", ".join(f"{x:.2f}" for x in summary["final_follower_speed_mps"]) + " m/s")
     print(f"  max speed {summary['max_speed_mps']:.2f} m/s, max rudder {summary['max_rudder_deg']:.1f} deg")
 
 

@@ -908,7 +908,9 @@ def render_markdown(out: str | Path, image_prefix: str = "", title: str = "Bench
             lines.append(f"### {info.get('about', p)}")
             lines.append("")
             lines.append(f"Outcome **{s.get('outcome')}** after {_fmt(s.get('time_s'), 1)} s; final formation error "
-                         + ", ".join(f"{x:.2f}" for x in s.get("final_follower_error_m", [])) + " m; min clearance "
+                         + ", ".join(f"{x:.2f}" for x in s.get("final_follower_error_m", [])) + " m"
+                         + (" at " + ", ".join(f"{x:.2f}" for x in s["final_follower_speed_mps"]) + " m/s"
+                            if s.get("final_follower_speed_mps") else "") + "; min clearance "
                          f"followers {_fmt(min(s.get('min_clearance_followers_m') or [float('nan')]), 1)} m; "
                          f"leader policy `{info.get('leader_policy')}`, followers `{info.get('follower_policy')}`; "
                          f"bag `{folder}/bag`." + (" " + "; ".join(info.get("notes", [])) + "." if info.get("notes") else ""))

@@ -79,6 +79,8 @@ def summarize(traj: Trajectory) -> dict:
         "min_clearance_followers_m": [float(x) for x in a["clearance"][:, 1:].min(axis=0)],
         "min_follower_separation_m": pair_min if F > 1 else None,
         "final_follower_error_m": [float(x) for x in err[-1]],
+        # speed over ground at the end: Fig. 10's followers park (within 1 m, below 0.2 m/s)
+        "final_follower_speed_mps": [float(x) for x in np.hypot(a["nu"][-1, 1:, 0], a["nu"][-1, 1:, 1])],
         "max_follower_error_after_forming_m": _after_forming(err),
         "mean_formation_error_m": float(err.mean()),
         "max_speed_mps": float(np.hypot(a["nu"][..., 0], a["nu"][..., 1]).max()),

@@ -65,7 +65,8 @@ reset (the new episode starts one control period after the last observation), wh
 status also reports the episode time ``t``. Episodes end like those of
 :class:`usv_formation.core.tasks.FormationTask`: ``collision`` (any vessel), ``success`` (the
 leader has reached its goal and every follower is within ``max_error`` of its expected
-position) or ``timeout`` (the scenario's duration). Then the session finishes if
+position; in a scenario whose leader holds station and that sets ``formation.park_error``, every
+follower within that of its place and below ``park_speed``: parked) or ``timeout`` (the scenario's duration). Then the session finishes if
 ``stop_at_episode_end`` is set, else starts the next episode with the next seed, as the
 ``reset`` service does; ``max_steps`` > 0 finishes it after that many steps in all. Episode
 ``n`` (counting from 1) uses seed ``seed + n - 1`` and is exactly
