@@ -19,6 +19,11 @@
         layout: hexagon
         n_followers: 6
         spacing: 20.0
+        # the end (ours; 0 is the paper's "every follower within d_e^2 = 2 m"): Fig. 10's
+        # followers slow to 0 m/s with the error going to 0, so the hexagon is formed only once
+        # every follower is within park_error m of its place and below park_speed m/s
+        park_error: 1.0
+        park_speed: 0.2
         followers_start: [75.0, 10.0, 180.0,
                           40.0, 90.0, 230.0,
                           -45.0, 85.0, 300.0,
