@@ -25,8 +25,8 @@ the DAgger from the MPC teacher and MAPPO in one run): its lineage is that comma
 the run's own sidecar (``reproduce``), and ``EVAL.json`` an ``evaluate --json`` of exactly
 these weights.
 
-``TRAIN_DIR`` is the script's output folder (``stage1/``..``stage4/`` the 6-follower model's
-four runs, ``stage4/`` the model; ``f2/``..``f4/`` the 2-4 follower models where trained). The shipped sidecar is the training
+``TRAIN_DIR`` is the script's output folder (``stage1/``..``stage5/`` the 6-follower model's
+five runs, ``stage5/`` the model; ``f2/``..``f4/`` the 2-4 follower models where trained). The shipped sidecar is the training
 run's own, plus ``lineage`` (each stage's command, steps and wall time, read from each run's
 sidecar), ``reproduce`` (the one command that trains them all) and ``sha256`` of the weights.
 With ``EVAL_DIR``, the evaluation JSON ``new_<algorithm>_<F>.json`` written by
@@ -71,8 +71,8 @@ def _stage(k: int, side: dict, steps: int, wall: float, note: str) -> dict:
 
 def ship(algo: str, train: Path, evals: Path | None) -> None:
     """The models of one ``scripts/train_followers.sh ALGORITHM TRAIN_DIR``: the 6-follower model
-    of stage 4 (stages 1-3 are resumes of one run, stage 4 a fine-tune of stage 3 by ``--init``)
-    and, where they were trained, the 2-4 follower models from it."""
+    of stage 5 (stages 1-3 are resumes of one run, stages 4 and 5 fine-tunes by ``--init``) and,
+    where they were trained, the 2-4 follower models from stage 4."""
     reproduce = f"bash scripts/train_followers.sh {algo} {train}"
     sides = [json.loads((train / f"stage{k}" / f"{algo}_6.json").read_text()) for k in (1, 2, 3, 4)]
     notes = ["DAgger from the MPC teacher, then MAPPO (train_wall_s: the MAPPO part)",
@@ -86,13 +86,17 @@ def ship(algo: str, train: Path, evals: Path | None) -> None:
         lineage.append(_stage(k, side, side["steps"] - s0, float(side["train_wall_s"]) - w0, note))
         s0, w0 = side["steps"], float(side["train_wall_s"])
     lineage.append(_stage(4, sides[3], sides[3]["steps"], sides[3]["train_wall_s"], notes[3]))
-    models = {6: (train / "stage4" / f"{algo}_6.pt", lineage)}
+    base = list(lineage)  # the 2-4 follower models start from stage 4
+    five = json.loads((train / "stage5" / f"{algo}_6.json").read_text())
+    lineage.append(_stage(5, five, five["steps"], five["train_wall_s"],
+                          "fine-tuned (--init) from stage 4 with gatherings that end parked (--park-error)"))
+    models = {6: (train / "stage5" / f"{algo}_6.pt", lineage)}
     for n in (2, 3, 4):
         p = train / f"f{n}" / f"{algo}_{n}.pt"
         if not p.is_file():
             continue
         side = json.loads(p.with_suffix(".json").read_text())
-        models[n] = (p, lineage + [_stage(5, side, side["steps"], side["train_wall_s"],
+        models[n] = (p, base + [_stage(5, side, side["steps"], side["train_wall_s"],
                                           f"{n} followers started (--init) from stage 4: its actor, its critic where "
                                           "the shapes fit, a fresh optimiser and counters")])
     for n, (src, lin) in models.items():

@@ -7,13 +7,12 @@
 #                (3) on to 2.4 M steps with a quarter of gatherings (Fig. 10's task);
 #                (4) 800 k steps fine-tuned from (3) at gamma 0.99 with the success reward and
 #                    bootstrapped time-limit cuts;
-#                (5, mha_mappo) 800 k steps fine-tuned from (4), the recipe of (4), with the
-#                    gatherings ending only once every follower is parked (--park-error 1.0).
+#                (5) 800 k steps fine-tuned from (4), the recipe of (4), with the gatherings
+#                    ending only once every follower is parked (--park-error 1.0).
 #   2, 3, 4 followers: 800 k steps each fine-tuned from (4), the recipe of (4); mha_mappo's
 #                3 followers with a fifth of the obstacles lying still (--static-fraction 0.2).
-# (The shipped MAPPO 6-follower model has no stage 5 unless its sidecar's lineage lists one.)
 # Usage: bash scripts/train_followers.sh mha_mappo|mappo OUTDIR [6|all]
-#   6: the 6-follower model only (OUTDIR/stage5/mha_mappo_6.pt, OUTDIR/stage4/mappo_6.pt);
+#   6: the 6-follower model only (OUTDIR/stage5/<algo>_6.pt);
 #   all (default): then 2, 3 and 4.
 # One torch and one numba thread per run (deterministic under the seed). Each stage's
 # checkpoint and sidecar stay in OUTDIR/stage*/ and OUTDIR/f*/; a stage whose checkpoint is
@@ -31,7 +30,6 @@ export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1
 uf="${USV_FORMATION:-usv-formation}"
 mkdir -p "$out"/stage1 "$out"/stage2 "$out"/stage3 "$out"/stage4
 s1="$out/stage1/${algo}_6.pt"; s2="$out/stage2/${algo}_6.pt"; s3="$out/stage3/${algo}_6.pt"; s4="$out/stage4/${algo}_6.pt"
-six="$s4"
 # the recipe of stage 4 and of the smaller formations (docs/followers.md, "A longer horizon")
 fine=(--obstacles 10 --steps 800000 --lr 1.5e-4 --gamma 0.99 --success-reward 300 --bootstrap-timeouts --gather-fraction 0.25)
 stage() {  # stage NAME DONEFILE ARGS...: run `usv-formation train followers ARGS` unless DONEFILE exists
@@ -58,11 +56,9 @@ stage stage3 "$out/stage3/done" --algorithm "$algo" --followers 6 --obstacles 10
   --steps 2400000 --lr 1.5e-4 \
   --gather-fraction 0.25 --resume "$s3" --out "$s3"
 stage stage4 "$out/stage4/done" --algorithm "$algo" --followers 6 "${fine[@]}" --init "$s3" --out "$s4"
-if [ "$algo" = mha_mappo ]; then
-  mkdir -p "$out/stage5"; six="$out/stage5/${algo}_6.pt"
-  stage stage5 "$out/stage5/done" --algorithm "$algo" --followers 6 "${fine[@]}" --park-error 1.0 --park-speed 0.2 \
-    --init "$s4" --out "$six"
-fi
+mkdir -p "$out/stage5"; six="$out/stage5/${algo}_6.pt"
+stage stage5 "$out/stage5/done" --algorithm "$algo" --followers 6 "${fine[@]}" --park-error 1.0 --park-speed 0.2 \
+  --init "$s4" --out "$six"
 if [ "$which" = all ]; then
   for n in 2 3 4; do
     extra=()
