@@ -231,3 +231,19 @@ def test_ranking_checks_the_paper_claims_from_the_csv(tmp_path):
     assert "SAC 0.950 > G-PPO 0.900 > DWA 0.700 > APF 0.600 > DDPG 0.400" in text
     assert "does not hold here: it beats DDPG, APF, DWA; it does not beat SAC" in text
     assert "claim for MHA-MAPPO cannot be checked: no result for forca, fapf" in text
+
+
+def test_resume_of_a_copied_folder_reuses_its_ros_runs(smoke, tmp_path):
+    """A benchmark folder copied elsewhere resumes: the stored ROS results point into the
+    original folder, and the copy's own bag and plot are the ones listed, not run again."""
+    import shutil
+
+    out, _ = smoke
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    bag_mtime = (copy / "fig11_triangle_static" / "bag").stat().st_mtime_ns
+    assert main(["benchmark", "--budget", "smoke", "--out", str(copy), "--only", "fig11", "--resume",
+                 "--no-progress"]) == 0
+    assert (copy / "fig11_triangle_static" / "bag").stat().st_mtime_ns == bag_mtime  # reused
+    files = json.loads((copy / "manifest.json").read_text())["parts"]["fig11"]["files"]
+    assert files[0] == "fig11_triangle_static/bag" and all((copy / f).exists() for f in files)

@@ -770,15 +770,23 @@ class Benchmark:
                          f"{sc.duration:g} s)\n" + yaml.safe_dump(raw, sort_keys=False))
             scen_arg = str(p)
             notes.append(f"duration shortened to {b.ros_duration_s:g} s (budget {b.name}; the scenario's own: {sc.duration:g} s)")
-        spec = {"scenario": scenario, "duration": b.ros_duration_s, "leader": leader_policy, "followers": "mha_mappo"}
+        # the figure is meant to be the in-process run over DDS: a 1 s lockstep timeout can miss a
+        # step on a loaded machine (a node's first answer, torch and numba loading, took > 3 s
+        # beside a training run), and a missed step changes the run; 5 s costs nothing otherwise
+        lockstep_timeout_s = 5.0
+        spec = {"scenario": scenario, "duration": b.ros_duration_s, "leader": leader_policy, "followers": "mha_mappo",
+                "lockstep_timeout_s": lockstep_timeout_s}
         prev = self.out / "runs" / f"{part}.json"
         if self.resume and prev.exists() and json.loads(prev.read_text()).get("spec") == spec \
                 and (out / "summary.json").exists() and (out / "bag").exists():
             s = json.loads(prev.read_text())["result"]
+            # the stored paths are those of the folder the run was made in (a copied folder resumes too)
+            s = {**s, "bag": str(out / Path(s["bag"]).name), "plot": str(out / Path(s["plot"]).name)}
         else:
             try:
                 s = run_ros_scenario(scen_arg, out, seed=0, timeout_s=b.ros_timeout_s, echo=self._echo,
-                                     leader_policy=leader_policy, follower_policy="mha_mappo")
+                                     leader_policy=leader_policy, follower_policy="mha_mappo",
+                                     lockstep_timeout_s=lockstep_timeout_s)
             except Exception as exc:  # noqa: BLE001
                 kind, reason = self._failure(exc)
                 self._skip(part, scenario, reason, kind)
