@@ -30,7 +30,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from usv_formation.core.scenario import load_scenario  # noqa: E402
 from usv_formation.core.senses import follower_senses  # noqa: E402
 from usv_formation.core.tasks import FormationTask  # noqa: E402
 from usv_formation.policies import FOLLOWER_POLICIES, FollowerContext, LeaderContext  # noqa: E402
@@ -41,7 +40,7 @@ from usv_formation.policies.leaders import GPPOPolicy  # noqa: E402
 def run(scenario: str, policy: str, model: str | None, after_s: float, seed: int = 0,
         disturbance: str | None = None, park_error: float | None = None) -> dict:
     task = FormationTask(scenario, 1, seed=seed, auto_reset=False, observations=False, disturbance=disturbance,
-                         park_error=park_error if park_error is None or load_scenario(scenario).cruise_speed == 0 else 0.0)
+                         park_error=park_error)  # acts only where the leader holds station
     w = task.world
     task.leader = EngineLeader(GPPOPolicy(LeaderContext.from_world(w), 1), w)
     task.reset(seeds=np.array([seed]))

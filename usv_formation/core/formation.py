@@ -102,3 +102,18 @@ def formation_error(e_fi: np.ndarray, mask: np.ndarray | None = None) -> np.ndar
     m = mask.sum(axis=-1)
     s = np.where(mask, e_fi, 0.0).sum(axis=-1)
     return np.divide(s, m, out=np.zeros_like(s, dtype=float), where=m > 0)
+
+
+def formed(e_fi: np.ndarray, speed: np.ndarray, max_error: float, park_error: float = 0.0,
+           park_speed: float = 0.2, station_keeping=False) -> np.ndarray:
+    """Whether the formation is formed, per environment, from the followers' errors ``e_fi`` and
+    speeds ``speed`` (..., F): every follower within ``max_error`` (d_e^2) of its place, or,
+    where ``station_keeping`` (a leader holding station) and ``park_error`` > 0 (ours), every
+    follower parked: within ``park_error`` m and slower than ``park_speed`` m/s. The one rule of
+    the engine's formation task and of ``sim_node``'s outcome."""
+    within = (e_fi < max_error).all(axis=-1)
+    if not park_error > 0:
+        return within
+    parked = ((e_fi < park_error) & (speed < park_speed)).all(axis=-1)
+    return np.where(station_keeping, parked, within)
+

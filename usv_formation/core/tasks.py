@@ -35,6 +35,7 @@ from typing import Callable
 
 import numpy as np
 
+from . import formation as fm
 from .guidance import LOSLeader, wrap_angle
 from .observations import FOLLOWER_OBS, LEADER_OBS, FollowerFeatureConfig, FollowerObservation, leader_features
 from .params import check_finite_array
@@ -173,7 +174,7 @@ class FormationTask(_Task):
         # episode the moment the followers come within d_e^2 = 2 m (the paper's end) stops them
         # being trained on the stop itself: they arrive at 1-2 m/s and end up 0.5-2.5 m off.
         self.park_error, self.park_speed = float(park_error), float(park_speed)
-        self.station_keeping = self.world.scenario.cruise_speed == 0.0
+        self.station_keeping = sc.cruise_speed == 0.0
         self.formed_steps = np.zeros(n_envs, dtype=np.int64)
         self.rp = reward_params or load_reward_params()[1]
         self.auto_reset = auto_reset
@@ -239,10 +240,8 @@ class FormationTask(_Task):
         v_new = np.hypot(o["orca_velocity"][..., 0], o["orca_velocity"][..., 1])
         reward, parts = follower_reward(o["follower_error"], v_new, o["speed"][:, 1:], d_m, collided[:, 1:], self.rp)
         any_collision = collided.any(axis=-1)
-        formed = (o["follower_error"] < self.rp.max_error).all(axis=-1)
-        if self.park_error > 0:
-            parked = ((o["follower_error"] < self.park_error) & (o["speed"][:, 1:] < self.park_speed)).all(axis=-1)
-            formed = np.where(w.gather | self.station_keeping, parked, formed)
+        formed = fm.formed(o["follower_error"], o["speed"][:, 1:], self.rp.max_error, self.park_error,
+                           self.park_speed, w.gather | self.station_keeping)
         held = self.leader_reached & formed & ~any_collision
         self.formed_steps = np.where(held, self.formed_steps + 1, 0)
         success = held & (self.formed_steps > self.success_hold_steps)

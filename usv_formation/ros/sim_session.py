@@ -82,6 +82,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from ..core import formation as fm
 from ..core.disturbance import DisturbanceParams
 from ..core.rewards import load_reward_params
 from ..core.params import check_new_directory
@@ -375,10 +376,9 @@ class SimSession:
             self.leader_reached = True
         if o["collided"][0].any():
             return "collision"
-        formed = True if not w.n_followers else bool((o["follower_error"][0] < self.max_error).all())
         sc = self.scenario
-        if w.n_followers and sc.park_error > 0 and sc.cruise_speed == 0:  # as core.tasks.FormationTask
-            formed = bool(((o["follower_error"][0] < sc.park_error) & (o["speed"][0, 1:] < sc.park_speed)).all())
+        formed = True if not w.n_followers else bool(fm.formed(o["follower_error"][0], o["speed"][0, 1:], self.max_error,
+                                                               sc.park_error, sc.park_speed, sc.cruise_speed == 0))
         if self.leader_reached and formed:
             return "success"
         if w.t[0] >= self.scenario.duration - 1e-9:
