@@ -93,8 +93,12 @@ def ns_from_stamp(stamp: Time) -> int:
     return stamp.sec * _NS + stamp.nanosec
 
 
+def seconds_from_sec_nanosec(sec: int, nanosec: int) -> float:
+    return sec + nanosec * 1e-9
+
+
 def seconds_from_stamp(stamp: Time) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
+    return seconds_from_sec_nanosec(stamp.sec, stamp.nanosec)
 
 
 # ---------------------------------------------------------------------------- names
@@ -119,9 +123,14 @@ def _yaw_quaternion(q, yaw: float) -> None:
     q.w = math.cos(h)
 
 
+def yaw_from_xyzw(x: float, y: float, z: float, w: float) -> float:
+    """Yaw (rad, about z) of the quaternion ``(x, y, z, w)``; exact for the pure-yaw quaternions published here."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 def yaw_from_quaternion(q) -> float:
-    """Yaw (rad, about z) of a quaternion; exact for the pure-yaw quaternions published here."""
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    """Yaw (rad, about z) of a ``geometry_msgs/Quaternion`` (:func:`yaw_from_xyzw`)."""
+    return yaw_from_xyzw(q.x, q.y, q.z, q.w)
 
 
 def _pose(pose: Pose, x: float, y: float, yaw: float) -> Pose:

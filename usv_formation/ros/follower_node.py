@@ -47,7 +47,9 @@ Parameters:
   JSON status to join by stamp, e.g. ``sim/status``).
 
 QoS: reliable, volatile, keep-last 10 for odometry, scans and commands; the episode and
-status subscriptions are transient-local like the sim's latched publishers.
+status subscriptions are transient-local like the sim's latched publishers. The per-step
+messages are taken and sent as their CDR bytes (``raw``; :mod:`usv_formation.ros.wire` reads
+and writes them): the same messages on the wire, without rclpy's Python message objects.
 """
 
 from __future__ import annotations
@@ -71,7 +73,8 @@ from . import convert
 from .node_common import (CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeAnnouncements, EpisodeTracker, ObservationMatcher,
                           declare, join_sensed, load_common_params, load_scenario_param, make_policy, parse_status,
                           run_node)
-from .senses import follower_senses_from_msgs
+from .senses import follower_senses_from_readings
+from .wire import CmdWire, OdomWire, RudderWire, ScanWire
 
 __all__ = ["FollowerNode", "follower_offset", "make_follower_policy", "main"]
 
@@ -158,19 +161,21 @@ class FollowerNode(Node):
         self.last_senses: FollowerSenses | None = None
         self.n_answered = 0
         self.cmd_pub = self.create_publisher(JointState, f"{v}/cmd", CMD_QOS)
+        self.cmd_wire = CmdWire()
         if episode_topic:  # first: a SingleThreadedExecutor serves subscriptions in creation order
             self.create_subscription(String, episode_topic, self.announced.add, LATCHED_QOS)
         if status_topic:
             self.create_subscription(String, status_topic, self._on_status, LATCHED_QOS)
-        self.create_subscription(Odometry, f"{v}/odom", lambda m: self._on_obs("odom", m), OBS_QOS)
-        self.create_subscription(LaserScan, f"{v}/scan", lambda m: self._on_obs("scan", m), OBS_QOS)
-        self.create_subscription(Odometry, "leader/odom", lambda m: self._on_obs("leader", m), OBS_QOS)
+        # the per-step messages as their bytes (raw), read by usv_formation.ros.wire: rclpy's
+        # conversion to Python objects was the largest part of a node's CPU per step
+        sensed = [("odom", Odometry, f"{v}/odom", OdomWire(v)), ("scan", LaserScan, f"{v}/scan", ScanWire(v)),
+                  ("leader", Odometry, "leader/odom", OdomWire("leader"))]
         if self.policy.needs_rudder:
-            self.create_subscription(JointState, f"{v}/joint_states", lambda m: self._on_obs("joint_states", m),
-                                     OBS_QOS)
-        for j in self.fellow_ids:
-            self.create_subscription(Odometry, f"follower_{j}/odom", lambda m, j=j: self._on_obs(f"fellow_{j}", m),
-                                     OBS_QOS)
+            sensed.append(("joint_states", JointState, f"{v}/joint_states", RudderWire(v)))
+        sensed += [(f"fellow_{j}", Odometry, f"follower_{j}/odom", OdomWire(f"follower_{j}")) for j in self.fellow_ids]
+        for source, mtype, topic, reader in sensed:
+            self.create_subscription(mtype, topic, lambda data, s=source, r=reader: self._on_obs(s, r.read(data)),
+                                     OBS_QOS, raw=True)
         self.get_logger().info(
             f"follower_node {v}: policy {policy_name!r}, offset d = {offset[0]:.2f} m, "
             f"theta = {math.degrees(offset[1]):.1f} deg, scenario {sc.name if sc else None!r}")
@@ -192,34 +197,35 @@ class FollowerNode(Node):
         if done is not None:
             self._answer(*done)
 
-    def _on_obs(self, source: str, msg) -> None:
-        done = join_sensed(self, source, msg, self.vessel)
+    def _on_obs(self, source: str, reading) -> None:
+        done = join_sensed(self, source, reading, self.vessel)
         if done is not None:
             self._answer(*done)
 
     def _answer(self, key: int, msgs: dict) -> None:
         odom = msgs["odom"]
         if self.last_answer is not None and self.last_answer[0] == key:
-            self._publish(odom.header.stamp, *self.last_answer[1:])
+            self._publish(odom, *self.last_answer[1:])
             return
-        t = convert.seconds_from_stamp(odom.header.stamp)
+        t = odom.t
         why = self.episodes.update(t, self.announced.at(key) if self.announced else msgs.get("status"))
         if why is not None:
             self.policy.reset()
             self.get_logger().info(f"new episode ({why}): policy reset")
         try:
             fellows = [msgs[f"fellow_{j}"] for j in self.fellow_ids] if self.fellow_ids else None
-            self.last_senses = senses = follower_senses_from_msgs(odom, msgs["scan"], msgs["leader"],
-                                                                  msgs.get("joint_states"), fellows)
+            self.last_senses = senses = follower_senses_from_readings(odom, msgs["scan"], msgs["leader"],
+                                                                      msgs.get("joint_states"), fellows)
             rudder, speed = (float(x) for x in self.policy.act(senses)[0, 0])
         except ValueError as exc:  # unanswered: the sim counts a miss and applies its fallback
             self.get_logger().warning(f"observation at t = {t:.3f} s not answered: {exc}", throttle_duration_sec=2.0)
             return
         self.last_answer = (key, rudder, speed)
-        self._publish(odom.header.stamp, rudder, speed)
+        self._publish(odom, rudder, speed)
 
-    def _publish(self, stamp, rudder: float, speed: float) -> None:
-        self.cmd_pub.publish(convert.cmd_msg(stamp, float(rudder), float(speed)))
+    def _publish(self, odom, rudder: float, speed: float) -> None:
+        """The command answering the observation of ``odom``'s stamp."""
+        self.cmd_pub.publish(self.cmd_wire.write(odom.sec, odom.nanosec, float(rudder), float(speed)))
         self.n_answered += 1
 
 

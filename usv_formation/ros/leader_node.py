@@ -1,6 +1,7 @@
 """``leader_node``: the virtual leader's decision maker as a ROS 2 node (decentralised).
 
-A thin adapter: messages in, senses out (:func:`usv_formation.ros.senses.leader_senses_from_msgs`),
+A thin adapter: messages in (as :mod:`usv_formation.ros.wire` readings), senses out
+(:func:`usv_formation.ros.senses.leader_senses_from_readings`),
 the leader policy of :mod:`usv_formation.policies.leaders` called for this one vessel, the
 command published. The policy is the same class that ``usv-formation evaluate`` and the
 formation task run on the engine, on the same senses (:mod:`usv_formation.core.senses`)::
@@ -60,7 +61,9 @@ Parameters:
 QoS: observations and commands are reliable, volatile, keep-last 10 (lockstep must not
 lose a command); goal, episode and status subscriptions are reliable and transient-local (keep-last
 10), matching the sim's latched publishers, so that a goal published once before this node
-started still arrives.
+started still arrives. Odometry, scan, rudder state, goal and command are taken and sent as
+their CDR bytes (``raw``; :mod:`usv_formation.ros.wire` reads and writes them): the same
+messages on the wire, without rclpy's Python message objects.
 
 Run: ``leader_node --ros-args -p scenario:=triangle_static`` (or ``ros2 run usv_formation
 leader_node ...``); a namespace (``-r __ns:=/world1``) prefixes every topic.
@@ -83,11 +86,11 @@ from std_msgs.msg import String
 from ..core.params import ParameterError
 from ..core.senses import LeaderSenses
 from ..policies import LEADER_POLICIES, LeaderContext, LeaderPolicy
-from . import convert
 from .node_common import (CMD_QOS, LATCHED_QOS, OBS_QOS, EpisodeAnnouncements, EpisodeTracker, ObservationMatcher,
                           declare, join_sensed, load_common_params, load_scenario_param, make_policy, parse_status,
-                          run_node, stamp_key)
-from .senses import leader_senses_from_msgs
+                          run_node)
+from .senses import leader_senses_from_readings
+from .wire import CmdWire, GoalWire, OdomWire, RudderWire, ScanWire
 
 __all__ = ["LeaderNode", "make_leader_policy", "main"]
 
@@ -149,16 +152,23 @@ class LeaderNode(Node):
         self._waiting: tuple[int, dict] | None = None  # a complete observation waiting for a goal
 
         self.cmd_pub = self.create_publisher(JointState, "leader/cmd", CMD_QOS)
+        self.cmd_wire = CmdWire()
         if episode_topic:  # first: a SingleThreadedExecutor serves subscriptions in creation order
             self.create_subscription(String, episode_topic, self._on_episode, LATCHED_QOS)
-        self.create_subscription(PoseStamped, "leader/goal", self._on_goal, LATCHED_QOS)
+        goal_wire = GoalWire()
+        self.create_subscription(PoseStamped, "leader/goal", lambda data: self._on_goal(goal_wire.read(data)),
+                                 LATCHED_QOS, raw=True)
         if status_topic:
             self.create_subscription(String, status_topic, self._on_status, LATCHED_QOS)
-        self.create_subscription(Odometry, "leader/odom", lambda m: self._on_obs("odom", m), OBS_QOS)
-        self.create_subscription(LaserScan, "leader/scan", lambda m: self._on_obs("scan", m), OBS_QOS)
+        # the per-step messages as their bytes (raw), read by usv_formation.ros.wire: rclpy's
+        # conversion to Python objects was the largest part of a node's CPU per step
+        sensed = [("odom", Odometry, "leader/odom", OdomWire("leader")), ("scan", LaserScan, "leader/scan",
+                                                                           ScanWire("leader"))]
         if self.policy.needs_rudder:
-            self.create_subscription(JointState, "leader/joint_states", lambda m: self._on_obs("joint_states", m),
-                                     OBS_QOS)
+            sensed.append(("joint_states", JointState, "leader/joint_states", RudderWire("leader")))
+        for source, mtype, topic, reader in sensed:
+            self.create_subscription(mtype, topic, lambda data, s=source, r=reader: self._on_obs(s, r.read(data)),
+                                     OBS_QOS, raw=True)
         self.get_logger().info(
             f"leader_node: policy {policy_name!r}, scenario {sc.name if sc else None!r}, "
             f"cruise {cruise} m/s, goal radius {goal_radius} m"
@@ -171,13 +181,13 @@ class LeaderNode(Node):
         self.n_resets += 1
         self.get_logger().info(f"new episode ({why}): policy reset")
 
-    def _on_goal(self, msg: PoseStamped) -> None:
-        xy = np.array([msg.pose.position.x, msg.pose.position.y], dtype=float)
+    def _on_goal(self, goal) -> None:
+        xy = goal.xy
         if not np.all(np.isfinite(xy)):
             self.get_logger().warning(f"ignoring a non-finite goal {xy.tolist()}")
             return
         self.latest_goal = xy
-        done = self.matcher.add("goal", stamp_key(msg.header.stamp), xy)
+        done = self.matcher.add("goal", goal.key, xy)
         if done is not None:
             self._answer(*done)
         elif self._waiting is not None:
@@ -202,15 +212,15 @@ class LeaderNode(Node):
         if done is not None:
             self._answer(*done)
 
-    def _on_obs(self, source: str, msg) -> None:
-        done = join_sensed(self, source, msg, "leader")
+    def _on_obs(self, source: str, reading) -> None:
+        done = join_sensed(self, source, reading, "leader")
         if done is not None:
             self._answer(*done)
 
     def _answer(self, key: int, msgs: dict) -> None:
         odom, scan = msgs["odom"], msgs["scan"]
         if self.last_answer is not None and self.last_answer[0] == key:  # a repeated observation
-            self._publish(odom.header.stamp, self.last_answer[1], self.last_answer[2])
+            self._publish(odom, self.last_answer[1], self.last_answer[2])
             return
         goal = msgs.get("goal", self.latest_goal)
         if goal is None and self.goal is None:
@@ -218,7 +228,7 @@ class LeaderNode(Node):
             self.get_logger().warning("observation without a goal yet (no scenario, no leader/goal): waiting",
                                       throttle_duration_sec=5.0)
             return
-        t = convert.seconds_from_stamp(odom.header.stamp)
+        t = odom.t
         why = self.episodes.update(t, self.announced.at(key) if self.announced else msgs.get("status"))
         if goal is not None:
             if self.goal is not None and why is None and not _same_goal(self.goal, goal):
@@ -227,16 +237,17 @@ class LeaderNode(Node):
         if why is not None:
             self._reset(why)
         try:
-            self.last_senses = senses = leader_senses_from_msgs(odom, scan, self.goal, msgs.get("joint_states"))
+            self.last_senses = senses = leader_senses_from_readings(odom, scan, self.goal, msgs.get("joint_states"))
             rudder, speed = (float(x) for x in self.policy.act(senses)[0])
         except ValueError as exc:  # unanswered: the sim counts a miss and applies its fallback
             self.get_logger().warning(f"observation at t = {t:.3f} s not answered: {exc}", throttle_duration_sec=2.0)
             return
         self.last_answer = (key, rudder, speed)
-        self._publish(odom.header.stamp, rudder, speed)
+        self._publish(odom, rudder, speed)
 
-    def _publish(self, stamp, rudder: float, speed: float) -> None:
-        self.cmd_pub.publish(convert.cmd_msg(stamp, rudder, speed))
+    def _publish(self, odom, rudder: float, speed: float) -> None:
+        """The command answering the observation of ``odom``'s stamp."""
+        self.cmd_pub.publish(self.cmd_wire.write(odom.sec, odom.nanosec, float(rudder), float(speed)))
         self.n_answered += 1
 
 

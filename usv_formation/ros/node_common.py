@@ -125,9 +125,9 @@ def parse_status(msg) -> tuple[int, dict] | None:
         return None
 
 
-def join_sensed(node, source: str, msg, vessel: str):
-    """Add a sensor message of ``vessel`` to ``node.matcher`` (joined by stamp); returns the
-    completed observation ``(key, msgs)`` or None. Counts messages per source in
+def join_sensed(node, source: str, reading, vessel: str):
+    """Add a sensor reading (:mod:`usv_formation.ros.wire`) of ``vessel`` to ``node.matcher`` (joined
+    by stamp); returns the completed observation ``(key, readings)`` or None. Counts messages per source in
     ``node._received`` to warn, rate-limited, when odometry keeps coming but the
     ``joint_states`` that the node's policy needs never does."""
     n = node._received[source] = node._received.get(source, 0) + 1
@@ -137,7 +137,7 @@ def join_sensed(node, source: str, msg, vessel: str):
                                   f"{node.policy_name!r} needs the actual rudder angle (sim_node publishes it) "
                                   "and waits for it",
                                   throttle_duration_sec=10.0)
-    return node.matcher.add(source, stamp_key(msg.header.stamp), msg)
+    return node.matcher.add(source, reading.key, reading)
 
 
 class EpisodeAnnouncements:

@@ -10,7 +10,10 @@ announces each episode once on ``sim/episode`` (JSON, latched; every subscriber 
 acknowledged it before the episode's first observation goes out, so a policy node knows the
 episode before it sees that observation, without reading the per-step status), takes
 ``sensor_msgs/JointState`` commands on ``<vessel>/cmd`` and offers the ``reset`` service. Topic
-contract, QoS and the lockstep protocol: ``msg_docs/topics.md``.
+contract, QoS and the lockstep protocol: ``msg_docs/topics.md``. Odometry, scans, rudder states
+and the goal are written, and commands read, as their CDR bytes (:mod:`usv_formation.ros.wire`):
+the same messages on the wire, without rclpy's Python message objects; the recording gets the
+same bytes.
 
 ``mode``: ``lockstep`` (default; advance when every active agent has answered the observation
 stamped t_k, or at ``lockstep_timeout_s``; at the run's first observation wait for late agents)
@@ -55,6 +58,7 @@ from . import convert as cv
 from .node_common import executor_name, make_executor, spin_until
 from .shutdown import StopRequest, single_numba_thread
 from .sim_session import PARAMETERS, REPUBLISH_S, SimConfigError, SimSession, check_config, check_value
+from .wire import CmdWire, GoalWire, OdomWire, RudderWire, ScanWire
 
 # QoS: observations and commands reliable (a lost observation would cost a lockstep timeout);
 # goal, markers and status latched (transient local, last sample kept for late joiners).
@@ -92,10 +96,14 @@ class SimNode(Node):
         self.vessels, V = sim.vessels, sim.n_vessels
         self.has_motion = cv.markers_have_motion(sim.world)
 
-        self.m_odom = [Odometry() for _ in range(V)]
-        self.m_scan = [LaserScan() for _ in range(V)]
-        self.m_joint = [JointState() for _ in range(V)]
-        self.m_goal, self.m_expected, self.m_clock, self.m_status = PoseStamped(), PoseArray(), ClockMsg(), String()
+        # the per-step messages written as their bytes (usv_formation.ros.wire): rclpy's conversion
+        # of Python message objects was most of the sim's publishing CPU
+        self.w_odom = [OdomWire(v) for v in self.vessels]
+        self.w_scan = [ScanWire(v) for v in self.vessels]
+        self.w_joint = [RudderWire(v) for v in self.vessels]
+        self.w_cmd = CmdWire()
+        self.w_goal = GoalWire()
+        self.m_expected, self.m_clock, self.m_status = PoseArray(), ClockMsg(), String()
         self.m_markers = None
         pub = self.create_publisher
         self.pub_odom = [pub(Odometry, f"{v}/odom", QOS_DATA) for v in self.vessels]
@@ -108,7 +116,8 @@ class SimNode(Node):
         self.pub_status = pub(String, "sim/status", QOS_LATCHED)
         self.pub_episode = pub(String, "sim/episode", QOS_LATCHED)
         self.m_episode = String()
-        self.subs = [self.create_subscription(JointState, f"{v}/cmd", lambda m, i=i: self._on_cmd(i, m), QOS_DATA)
+        self.subs = [self.create_subscription(JointState, f"{v}/cmd", lambda data, i=i: self._on_cmd(i, data),
+                                              QOS_DATA, raw=True)
                      for i, v in enumerate(self.vessels)]
         self.srv_reset = self.create_service(Trigger, "reset", self._on_reset)
 
@@ -187,6 +196,11 @@ class SimNode(Node):
         else:
             pub.publish(msg)
 
+    def _send_bytes(self, pub, data: bytes, topic: str, record: bool) -> None:
+        pub.publish(data)
+        if record and self.recorder is not None:
+            self.recorder.write(topic, data, self.sim.now_ns)
+
     def _wanted(self, pub, record: bool) -> bool:
         """Build and send a volatile data topic only for the recording or a matched reader: a sample
         nobody holds is lost anyway (a reader that matches later gets the next one), and converting a
@@ -199,6 +213,7 @@ class SimNode(Node):
         w = sim.world
         o = w.obs
         stamp = cv.stamp_from_ns(sim.now_ns)
+        sec, nsec = stamp.sec, stamp.nanosec
         eta, nu, rudder, rate = w.vessels.eta[0], w.vessels.nu[0], w.vessels.rudder[0], sim.rudder_rate
         wanted = self._wanted
         if wanted(self.pub_clock, record):
@@ -206,16 +221,15 @@ class SimNode(Node):
         lscan, fscan = o["leader_scan"][0], o.get("follower_scan")
         for i, v in enumerate(self.vessels):
             if wanted(self.pub_odom[i], record):
-                self._send(self.pub_odom[i], cv.odom_msg(stamp, v, eta[i], nu[i], out=self.m_odom[i]),
-                           self.t_odom[i], record)
+                self._send_bytes(self.pub_odom[i], self.w_odom[i].write(sec, nsec, eta[i], nu[i]), self.t_odom[i],
+                                 record)
             if wanted(self.pub_scan[i], record):
                 ranges = lscan if i == 0 else fscan[0, i - 1]
-                self._send(self.pub_scan[i], cv.scan_msg(stamp, v, ranges, out=self.m_scan[i]), self.t_scan[i],
-                           record)
+                self._send_bytes(self.pub_scan[i], self.w_scan[i].write(sec, nsec, ranges), self.t_scan[i], record)
             if wanted(self.pub_joint[i], record):
-                self._send(self.pub_joint[i], cv.joint_state_msg(stamp, v, rudder[i], rate[i], out=self.m_joint[i]),
-                           self.t_joint[i], record)
-        self._send(self.pub_goal, cv.goal_msg(stamp, w.goal[0], out=self.m_goal), self.t_goal, record)
+                self._send_bytes(self.pub_joint[i], self.w_joint[i].write(sec, nsec, rudder[i], rate[i]),
+                                 self.t_joint[i], record)
+        self._send_bytes(self.pub_goal, self.w_goal.write(sec, nsec, w.goal[0]), self.t_goal, record)
         if w.n_followers and wanted(self.pub_expected, record):
             self._send(self.pub_expected, cv.expected_msg(stamp, o["expected"][0], float(o["chi"][0]),
                                                           out=self.m_expected), self.t_expected, record)
@@ -268,12 +282,13 @@ class SimNode(Node):
             self.get_logger().info(text)
 
     # ------------------------------------------------------------------ callbacks
-    def _on_cmd(self, i: int, msg: JointState) -> None:
+    def _on_cmd(self, i: int, data: bytes) -> None:
         if self.sim.done:
             return
         if self.recorder is not None:
-            self.recorder.write(self.t_cmd[i], msg, self.sim.now_ns)
-        self.sim.command(i, cv.ns_from_stamp(msg.header.stamp), lambda: cv.parse_cmd(msg))
+            self.recorder.write(self.t_cmd[i], data, self.sim.now_ns)
+        reading = self.w_cmd.read(data)
+        self.sim.command(i, reading.key, reading.command)
 
     def _on_reset(self, request, response):
         response.success, response.message = self.sim.reset()
