@@ -38,7 +38,8 @@ from ..learn.topic_rollouts import (PARAMETERS, SimRollout, Step, TopicRollouts,
 from . import convert
 from .node_common import (CHECKPOINT_QOS, CMD_QOS, LATCHED_QOS, OBS_QOS, ObservationMatcher, declare, executor_name,
                           make_executor, parse_status, spin_until, stamp_key)
-from .senses import follower_senses_from_msgs, leader_senses_from_msgs
+from .senses import follower_senses_from_readings, leader_senses_from_readings
+from .wire import CmdWire, GoalWire, OdomWire, RudderWire, ScanWire
 from .shutdown import StopRequest, single_numba_thread
 
 CHECKPOINT_TOPIC = "trainer/checkpoint"
@@ -71,6 +72,7 @@ class TrainerNode(Node):
         self.pub_ckpt = self.create_publisher(String, CHECKPOINT_TOPIC, CHECKPOINT_QOS)
         self.t_ckpt = self.pub_ckpt.topic_name
         self.recorder = None
+        self.cmd_wire = CmdWire()
         self._record_topics: dict = {}
         self.ro = TopicRollouts(cfg, self, VesselParams.from_file(), FormationParams.from_file())
         self.links = [_Link(s.ns) for s in self.ro.sims]
@@ -95,19 +97,25 @@ class TrainerNode(Node):
         link = self.links[sim.index]
         t = link.topic
         self._record_topics[t("sim/status")] = String
-        subs = [(PoseStamped, "goal", t("leader/goal"), LATCHED_QOS)]
+        # the per-step messages raw, read by usv_formation.ros.wire (None: typed)
+        subs = [(PoseStamped, "goal", t("leader/goal"), LATCHED_QOS, GoalWire())]
         if sim.n_followers:
-            subs.append((PoseArray, "expected", t("formation/expected"), OBS_QOS))
+            subs.append((PoseArray, "expected", t("formation/expected"), OBS_QOS, None))
         for v in sim.vessels:
-            subs += [(mtype, f"{src}:{v}", t(f"{v}/{kind}"), OBS_QOS) for kind, src, mtype in
-                     (("odom", "odom", Odometry), ("scan", "scan", LaserScan), ("joint_states", "joint", JointState))]
+            subs += [(mtype, f"{src}:{v}", t(f"{v}/{kind}"), OBS_QOS, reader) for kind, src, mtype, reader in
+                     (("odom", "odom", Odometry, OdomWire(v)), ("scan", "scan", LaserScan, ScanWire(v)),
+                      ("joint_states", "joint", JointState, RudderWire(v)))]
             link.cmd_pubs[v] = self.create_publisher(JointState, t(f"{v}/cmd"), CMD_QOS)
             self._record_topics[link.cmd_pubs[v].topic_name] = JointState
-        for mtype, src, topic, qos in subs:
+        for mtype, src, topic, qos, reader in subs:
             link.topics[src] = topic
             self._record_topics[topic] = mtype
-            self.create_subscription(mtype, topic, lambda m, s=sim, src=src: self._on_msg(
-                s, src, m, stamp_key(m.header.stamp)), qos)
+            if reader is None:
+                self.create_subscription(mtype, topic, lambda m, s=sim, src=src: self._on_msg(
+                    s, src, m, m, stamp_key(m.header.stamp)), qos)
+            else:
+                self.create_subscription(mtype, topic, lambda data, s=sim, src=src, r=reader: self._on_raw(
+                    s, src, data, r), qos, raw=True)
         link.reset_client = self.create_client(Trigger, t("reset"))
         self.get_logger().info(f"{sim.ns}: scenario {sim.scenario.name!r}, vessels {sim.vessels}")
 
@@ -129,27 +137,30 @@ class TrainerNode(Node):
             link.warned_no_joint = True
             self.log("warning", f"{sim.ns}: no {vessel}/joint_states for this observation: the rudder feature reads "
                                 "0 until the sim publishes it")
-        try:
-            return 0.0 if m is None else float(convert.rudder_from_joint_state(m))
-        except ValueError as exc:
-            self.log("warning", f"{sim.ns}: {vessel}/joint_states: {exc}; rudder read as 0", 5.0)
+        if m is None:
             return 0.0
+        if m.error is not None:
+            self.log("warning", f"{sim.ns}: {vessel}/joint_states: {m.error}; rudder read as 0", 5.0)
+            return 0.0
+        return float(m.rudder)
 
     def _step(self, sim: SimRollout, key: int, msgs: dict) -> Step:
-        lead, g = msgs["odom:leader"], msgs["goal"].pose.position
-        ls = leader_senses_from_msgs(lead, msgs["scan:leader"], (g.x, g.y), None)
+        lead = msgs["odom:leader"]
+        ls = leader_senses_from_readings(lead, msgs["scan:leader"], msgs["goal"].xy, None)
         ls.rudder[0] = self._rudder(sim, msgs, "leader")
         fs = None
         if sim.n_followers:
-            fs = stack_followers([follower_senses_from_msgs(msgs[f"odom:{v}"], msgs[f"scan:{v}"], lead, None)
+            fs = stack_followers([follower_senses_from_readings(msgs[f"odom:{v}"], msgs[f"scan:{v}"], lead, None)
                                   for v in sim.vessels[1:]])
             fs.rudder[0] = [self._rudder(sim, msgs, v) for v in sim.vessels[1:]]
         expected = convert.expected_to_array(msgs["expected"])[:sim.n_followers] if "expected" in msgs else None
-        return Step(key, lead.header.stamp, msgs["status"], ls, fs, expected)
+        # the leader's odometry reading stands for the stamp: publish() writes its sec, nanosec
+        return Step(key, lead, msgs["status"], ls, fs, expected)
 
     def _record(self, topic: str, msg) -> None:
+        """Record a message object or its bytes."""
         if self.recorder is not None and topic in self.recorder.topics:
-            self.recorder.write(topic, serialize_message(msg), time.time_ns())
+            self.recorder.write(topic, msg if isinstance(msg, bytes) else serialize_message(msg), time.time_ns())
 
     def _on_status(self, sim: SimRollout, msg: String) -> None:
         if self.ro.done:
@@ -175,11 +186,18 @@ class TrainerNode(Node):
                 return self.ro.finish("bad scenario", 1)
         self._add(sim, "status", key, info)
 
-    def _on_msg(self, sim: SimRollout, source: str, msg, key: int) -> None:
+    def _on_raw(self, sim: SimRollout, source: str, data: bytes, reader) -> None:
+        if self.ro.done:
+            return
+        reading = reader.read(data)
+        self._on_msg(sim, source, data, reading, reading.key)
+
+    def _on_msg(self, sim: SimRollout, source: str, received, msg, key: int) -> None:
+        """``received``: what came (bytes or a message), recorded as it is; ``msg``: what the step reads."""
         if self.ro.done:
             return
         link = self.links[sim.index]
-        self._record(link.topics[source], msg)
+        self._record(link.topics[source], received)
         if source.startswith("joint:") and source not in link.joint_seen:
             link.joint_seen.add(source)
             link.matcher.require(source)
@@ -203,9 +221,9 @@ class TrainerNode(Node):
         if link.sent_unmatched:  # until every command publisher has met the sim's subscriber
             link.sent_unmatched = any(link.cmd_pubs[v].get_subscription_count() == 0 for v in cmds)
         for v, (rudder, speed) in cmds.items():
-            m = convert.cmd_msg(stamp, rudder, speed)
-            link.cmd_pubs[v].publish(m)
-            self._record(link.cmd_pubs[v].topic_name, m)
+            data = self.cmd_wire.write(stamp.sec, stamp.nanosec, float(rudder), float(speed))
+            link.cmd_pubs[v].publish(data)
+            self._record(link.cmd_pubs[v].topic_name, data)
             sim.commands += 1
         link.last_sent = time.monotonic()
 
