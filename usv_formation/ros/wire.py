@@ -1,23 +1,25 @@
-"""The per-step messages as their CDR bytes: write and read ``Odometry``, ``LaserScan`` and the
-two ``JointState`` kinds (commands, rudder states) without rclpy's Python message objects.
+"""The per-step messages as their CDR bytes: write and read ``Odometry``, ``LaserScan``, the
+two ``JointState`` kinds (commands, rudder states) and the goal's ``PoseStamped`` without
+rclpy's Python message objects.
 
 Why: in lockstep every step sends 7 odometries and 7 scans and takes 7 commands, and every
 agent takes 2-7 odometries, a scan and maybe its rudder state. rclpy converts each message
-between its Python object and C on every publish and take, and that, not the transport, was
-most of a node's CPU per step: one ``Odometry`` to one reader in another process cost its
-publisher ~350-430 us of CPU and its subscriber ~470-520 us, the same bytes published as
-``bytes`` (``Publisher.publish`` sends them as they are) ~200 us and taken by a ``raw=True``
-subscription ~220-240 us (``bench/wire_messages.py``).
+between its Python object and C on every publish and take: in-process an ``Odometry`` costs
+30 us to build and serialise and 94 us to deserialise and convert, against 2 and 5 us here
+(``bench/wire_messages.py``), and one F-ORCA ``follower_node`` in lockstep went from 1.95 to
+1.34 CPU ms per step (``bench/follower_node_cpu.py``; docs/benchmarks.md).
 
 How: a :class:`Layout` is the message's CDR bytes as :mod:`usv_formation.ros.convert` builds
 it, serialised by rclpy itself, with sentinel values in the fields that change per step (the
 stamp, the pose, the twist, the ranges, the joint values); their offsets are found in those
-bytes by their sentinels, so the layout is rclpy's serialiser's, not written out here.
+bytes by their sentinels, so the offsets are rclpy's serialiser's, not written out here.
 Writing packs the fields at their offsets (``struct``) and copies the bytes. Reading takes
 the fast path only for bytes equal to the layout's outside those fields and outside the CDR
 alignment padding (same length, same frame ids and joint names, the contract's scan geometry,
-zero covariances). The padding is computed from the message's type (:func:`cdr_padding`,
-checked against rclpy's deserialiser in ``test_wire.py``) and zeroed in the template: Fast CDR
+zero covariances). The padding is the one thing computed here, from the message's type
+(:func:`cdr_padding`; a layout whose computed size differs from rclpy's bytes is refused, and
+``test_wire.py`` checks that the padding is exactly what rclpy's deserialiser ignores), and it
+is zeroed in the template: Fast CDR
 leaves it as it finds its buffer, so two processes' serialisations of one message differ
 there. Anything else (another publisher's frame ids, a scan of another layout, joints in
 another order) is deserialised by rclpy and converted by
