@@ -18,6 +18,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>rosidl_parser</exec_depend>  <!-- message types' field definitions: the CDR padding of ros/wire.py -->
 
   <!-- Python: keys of ros/rosdistro rosdep/python.yaml. System packages where the key has them
        (their versions are the distribution's, not the pins of requirements.txt), *-pip keys

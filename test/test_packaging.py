@@ -26,7 +26,7 @@ ROSDEP_KEY = {
 # import name -> PyPI name, for the ones without a rosdep key
 PIP_ONLY = {"pettingzoo": "pettingzoo", "pyais": "pyais"}
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "std_srvs", "geometry_msgs", "nav_msgs",
-                "sensor_msgs", "visualization_msgs", "rosgraph_msgs"}
+                "sensor_msgs", "visualization_msgs", "rosgraph_msgs", "rosidl_parser"}
 INDIRECT = {"tensorboard": "torch.utils.tensorboard"}  # imported through another package
 
 
