@@ -18,24 +18,12 @@ import math
 
 import numpy as np
 
-from ..core.lidar import N_BEAMS
 from ..core.senses import FollowerSenses, LeaderSenses
-from . import convert, wire
+from . import wire
+from .wire import scan_ranges
 
 __all__ = ["scan_ranges", "leader_senses_from_readings", "follower_senses_from_readings", "leader_senses_from_msgs",
            "follower_senses_from_msgs"]
-
-
-def scan_ranges(scan) -> np.ndarray:
-    """The ranges of a ``LaserScan`` (24,) after checking its beam layout against the contract."""
-    r = convert.scan_to_ranges(scan)
-    if r.shape != (N_BEAMS,):
-        raise ValueError(f"scan has {r.shape[0]} ranges, the senses contract has {N_BEAMS} beams")
-    inc = 2.0 * math.pi / N_BEAMS
-    if abs(float(scan.angle_min)) > 1e-6 or abs(float(scan.angle_increment) - inc) > 1e-6:
-        raise ValueError(f"scan layout angle_min = {scan.angle_min}, angle_increment = {scan.angle_increment} rad; "
-                         f"the senses contract has 0 and {inc:.6f} rad (24 beams from the bow, counter-clockwise)")
-    return r
 
 
 def _ranges(scan) -> np.ndarray:

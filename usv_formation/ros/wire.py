@@ -48,9 +48,10 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState, LaserScan
 
+from ..core.lidar import N_BEAMS
 from . import convert
 
-__all__ = ["Layout", "OdomReading", "ScanReading", "RudderReading", "CmdReading", "OdomWire", "ScanWire",
+__all__ = ["scan_ranges", "Layout", "OdomReading", "ScanReading", "RudderReading", "CmdReading", "OdomWire", "ScanWire",
            "RudderWire", "CmdWire", "GoalReading", "GoalWire", "odom_reading", "scan_reading", "rudder_reading",
            "cmd_reading", "goal_reading"]
 
@@ -261,10 +262,21 @@ def odom_reading(msg: Odometry) -> OdomReading:
     return OdomReading(msg.header.stamp.sec, msg.header.stamp.nanosec, eta, nu)
 
 
+def scan_ranges(scan) -> np.ndarray:
+    """The ranges of a ``LaserScan`` (24,) after checking its beam layout against the contract."""
+    r = convert.scan_to_ranges(scan)
+    if r.shape != (N_BEAMS,):
+        raise ValueError(f"scan has {r.shape[0]} ranges, the senses contract has {N_BEAMS} beams")
+    inc = 2.0 * math.pi / N_BEAMS
+    if abs(float(scan.angle_min)) > 1e-6 or abs(float(scan.angle_increment) - inc) > 1e-6:
+        raise ValueError(f"scan layout angle_min = {scan.angle_min}, angle_increment = {scan.angle_increment} rad; "
+                         f"the senses contract has 0 and {inc:.6f} rad (24 beams from the bow, counter-clockwise)")
+    return r
+
+
+
 def scan_reading(msg: LaserScan) -> ScanReading:
     """The reading of a typed ``LaserScan``, with the refusal of a geometry other than the contract's."""
-    from .senses import scan_ranges  # noqa: PLC0415 - senses imports this module's readings
-
     st = msg.header.stamp
     try:
         return ScanReading(st.sec, st.nanosec, scan_ranges(msg), float(msg.range_max))
