@@ -90,7 +90,11 @@ def stamp_from_seconds(t: float) -> Time:
 
 def ns_from_stamp(stamp: Time) -> int:
     """Integer nanoseconds of a stamp (exact; use it to compare stamps)."""
-    return stamp.sec * _NS + stamp.nanosec
+    return ns_from_sec_nanosec(stamp.sec, stamp.nanosec)
+
+
+def ns_from_sec_nanosec(sec: int, nanosec: int) -> int:
+    return sec * _NS + nanosec
 
 
 def seconds_from_sec_nanosec(sec: int, nanosec: int) -> float:

@@ -188,18 +188,15 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ the session's io
     def _send(self, pub, msg, topic: str, record: bool = True) -> None:
+        """Publish ``msg`` (a message object, or its CDR bytes from :mod:`usv_formation.ros.wire`) and
+        record it; a message object is serialised once, for both."""
         rec = self.recorder
         if rec is not None and record:
-            data = serialize_message(msg)
+            data = msg if isinstance(msg, bytes) else serialize_message(msg)
             pub.publish(data)
             rec.write(topic, data, self.sim.now_ns)
         else:
             pub.publish(msg)
-
-    def _send_bytes(self, pub, data: bytes, topic: str, record: bool) -> None:
-        pub.publish(data)
-        if record and self.recorder is not None:
-            self.recorder.write(topic, data, self.sim.now_ns)
 
     def _wanted(self, pub, record: bool) -> bool:
         """Build and send a volatile data topic only for the recording or a matched reader: a sample
@@ -221,15 +218,15 @@ class SimNode(Node):
         lscan, fscan = o["leader_scan"][0], o.get("follower_scan")
         for i, v in enumerate(self.vessels):
             if wanted(self.pub_odom[i], record):
-                self._send_bytes(self.pub_odom[i], self.w_odom[i].write(sec, nsec, eta[i], nu[i]), self.t_odom[i],
+                self._send(self.pub_odom[i], self.w_odom[i].write(sec, nsec, eta[i], nu[i]), self.t_odom[i],
                                  record)
             if wanted(self.pub_scan[i], record):
                 ranges = lscan if i == 0 else fscan[0, i - 1]
-                self._send_bytes(self.pub_scan[i], self.w_scan[i].write(sec, nsec, ranges), self.t_scan[i], record)
+                self._send(self.pub_scan[i], self.w_scan[i].write(sec, nsec, ranges), self.t_scan[i], record)
             if wanted(self.pub_joint[i], record):
-                self._send_bytes(self.pub_joint[i], self.w_joint[i].write(sec, nsec, rudder[i], rate[i]),
+                self._send(self.pub_joint[i], self.w_joint[i].write(sec, nsec, rudder[i], rate[i]),
                                  self.t_joint[i], record)
-        self._send_bytes(self.pub_goal, self.w_goal.write(sec, nsec, w.goal[0]), self.t_goal, record)
+        self._send(self.pub_goal, self.w_goal.write(sec, nsec, w.goal[0]), self.t_goal, record)
         if w.n_followers and wanted(self.pub_expected, record):
             self._send(self.pub_expected, cv.expected_msg(stamp, o["expected"][0], float(o["chi"][0]),
                                                           out=self.m_expected), self.t_expected, record)

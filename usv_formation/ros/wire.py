@@ -131,13 +131,13 @@ class Layout:
 
     def __init__(self, msg: Any, groups: dict[str, tuple[str, list]]):
         self.msg_type = type(msg)
-        name = self.msg_type.__name__
+        tname = self.msg_type.__name__
         template = bytearray(serialize_message(msg))
         if template[:2] != _CDR_LE:
-            raise ValueError(f"{name}: not little-endian CDR ({bytes(template[:4])!r})")
+            raise ValueError(f"{tname}: not little-endian CDR ({bytes(template[:4])!r})")
         padding, size = cdr_padding(msg)
         if size != len(template):
-            raise ValueError(f"{name}: its CDR layout here has {size} bytes, rclpy serialised {len(template)}")
+            raise ValueError(f"{tname}: its CDR layout here has {size} bytes, rclpy serialised {len(template)}")
         # the encapsulation options (bytes 2-3) and the padding: no reader looks at them
         ignored = {2, 3, *padding}
         for i in ignored:
@@ -151,14 +151,14 @@ class Layout:
             pattern = st.pack(*values)
             off = template.find(pattern)
             if off < 0 or template.find(pattern, off + 1) >= 0:
-                raise ValueError(f"{self.msg_type.__name__}: field group {name!r} not found once in its CDR bytes")
+                raise ValueError(f"{tname}: field group {name!r} not found once in its CDR bytes")
             self.fields[name] = (st, off)
             spans.append((off, off + st.size))
         in_group = set()
         for a, b in spans:
             in_group.update(range(a, b))
         if in_group & ignored:
-            raise ValueError(f"{name}: a field group overlaps the CDR padding")
+            raise ValueError(f"{tname}: a field group overlaps the CDR padding")
         compared = [i for i in range(len(template)) if i not in in_group and i not in ignored]
         # runs of compared bytes -> (start, end, bytes)
         self.constant = []
@@ -199,7 +199,7 @@ class _Stamped:
     @property
     def key(self) -> int:
         """Integer nanoseconds (:func:`usv_formation.ros.convert.ns_from_stamp`)."""
-        return self.sec * 1_000_000_000 + self.nanosec
+        return convert.ns_from_sec_nanosec(self.sec, self.nanosec)
 
     @property
     def t(self) -> float:
