@@ -496,3 +496,20 @@ def test_frame_helpers():
     assert course_over_ground(eta, np.array([1.0, 1.0, 0.0])) == pytest.approx(3 * math.pi / 4)
     assert course_over_ground(np.array([0, 0, 3.0]), np.array([1.0, 1.0, 0.0])) == pytest.approx(
         3.0 + math.pi / 4 - 2 * math.pi)
+
+
+def test_parameter_files_are_parsed_once_per_version_and_callers_get_their_own_copy(tmp_path):
+    # load_ros_params keeps parsed files (a sim builds a World per episode); an edited file must
+    # be read again, and a caller that changes what it got must not change the next caller's
+    f = tmp_path / "p.yaml"
+    f.write_text("/**:\n  ros__parameters:\n    a: 1\n    nested: {b: [1, 2]}\n")
+    first = load_ros_params(f)
+    assert first == {"a": 1, "nested": {"b": [1, 2]}}
+    first["a"] = 99
+    first["nested"]["b"].append(3)
+    assert load_ros_params(f) == {"a": 1, "nested": {"b": [1, 2]}}
+    f.write_text("/**:\n  ros__parameters:\n    a: 2\n    nested: {b: []}\n    extra: x\n")
+    assert load_ros_params(f) == {"a": 2, "nested": {"b": []}, "extra": "x"}
+    f.write_text("/**:\n  ros__parameters: [not, a, mapping]\n")
+    with pytest.raises(ParameterError, match="must be a mapping"):
+        load_ros_params(f)

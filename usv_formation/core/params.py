@@ -9,6 +9,7 @@ load time instead of producing NaN later.
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -48,6 +49,10 @@ def params_dir() -> Path:
     )
 
 
+#: parsed YAML documents by (resolved path, mtime_ns, size); see load_ros_params
+_PARSED: dict[tuple[str, int, int], Any] = {}
+
+
 def load_ros_params(path: str | Path) -> dict[str, Any]:
     """Read a ROS 2 parameter file and return its ``ros__parameters`` mapping.
 
@@ -58,11 +63,20 @@ def load_ros_params(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise ParameterError(f"parameter file {str(path)!r} does not exist")
-    try:
-        with open(path, "r", encoding="utf-8") as fh:
-            doc = yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        raise ParameterError(f"parameter file {str(path)!r} is not valid YAML: {exc}") from exc
+    # parsed once per file version: a sim builds a new World (vessel, scenario, formation files)
+    # every episode, and YAML parsing was a third of sim_node's own per-step CPU over a run.
+    # The key holds the modification time and size, so an edited file is read again
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    doc = _PARSED.get(key)
+    if doc is None:
+        try:
+            with open(path, "r", encoding="utf-8") as fh:
+                doc = yaml.safe_load(fh)
+        except yaml.YAMLError as exc:
+            raise ParameterError(f"parameter file {str(path)!r} is not valid YAML: {exc}") from exc
+        _PARSED[key] = doc
+    doc = copy.deepcopy(doc)  # callers may change what they get; the cached parse stays the file's
     if not isinstance(doc, Mapping) or not doc:
         raise ParameterError(
             f"parameter file {str(path)!r} must be a mapping of node name to "

@@ -215,6 +215,10 @@ class SimNode(Node):
         wanted = self._wanted
         if wanted(self.pub_clock, record):
             self._send(self.pub_clock, cv.clock_msg(stamp, out=self.m_clock), self.t_clock, record)
+        # the goal first: leader_node joins it with the leader's odom and scan, so sent last it held
+        # the leader's answer back until every other message was out; sent first, the leader acts
+        # while the followers' messages go out
+        self._send(self.pub_goal, self.w_goal.write(sec, nsec, w.goal[0]), self.t_goal, record)
         lscan, fscan = o["leader_scan"][0], o.get("follower_scan")
         for i, v in enumerate(self.vessels):
             if wanted(self.pub_odom[i], record):
@@ -226,7 +230,6 @@ class SimNode(Node):
             if wanted(self.pub_joint[i], record):
                 self._send(self.pub_joint[i], self.w_joint[i].write(sec, nsec, rudder[i], rate[i]),
                                  self.t_joint[i], record)
-        self._send(self.pub_goal, self.w_goal.write(sec, nsec, w.goal[0]), self.t_goal, record)
         if w.n_followers and wanted(self.pub_expected, record):
             self._send(self.pub_expected, cv.expected_msg(stamp, o["expected"][0], float(o["chi"][0]),
                                                           out=self.m_expected), self.t_expected, record)
