@@ -236,3 +236,18 @@ def test_a_scenario_park_error_is_read_and_only_allowed_where_the_leader_holds_s
     raw["formation"]["park_speed"] = -1.0
     with pytest.raises(ParameterError, match=r"park_speed"):
         parse_scenario(raw)
+
+
+def test_a_ship_at_one_time_is_where_the_array_path_puts_it_to_the_bit():
+    # TargetShip.state takes a Python-float path for one time (a ROS sim's single world); it must
+    # give the array path's (np.interp's) values exactly, at and between waypoints, before and after
+    rng = np.random.default_rng(3)
+    for ship in load_scenario("six_dynamic").target_ships:
+        times = np.concatenate([rng.uniform(ship.times[0] - 20, ship.times[-1] + 20, 3000), ship.times,
+                                np.nextafter(ship.times, np.inf), np.nextafter(ship.times, -np.inf)])
+        for t in times:
+            one = ship.state(np.array([t]))
+            many = ship.state(np.array([t, 0.0]))
+            for a, b in zip(one, many):
+                assert a.shape[1:] == b.shape[1:] and a.shape[0] == 1
+                assert np.array_equal(a[0], b[0]), (ship.name, t)

@@ -21,6 +21,7 @@ a ship waits at the first point, after the last it stays at the last one.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,15 +57,19 @@ class TargetShip:
     # world step asks every ship, and recomputing them was a seventh of a ROS sim step's CPU)
     _seg_heading: np.ndarray = field(init=False, repr=False, compare=False)
     _seg_velocity: np.ndarray = field(init=False, repr=False, compare=False)
+    _times_list: list = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         d = self.xy[1:] - self.xy[:-1]
         object.__setattr__(self, "_seg_heading", np.arctan2(d[:, 1], d[:, 0]))
         object.__setattr__(self, "_seg_velocity", d / (self.times[1:] - self.times[:-1])[:, None])
+        object.__setattr__(self, "_times_list", [float(x) for x in self.times])
 
     def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position (..., 2), heading (...) and velocity (..., 2) at times ``t`` (...)."""
         t = np.asarray(t, dtype=float)
+        if t.shape == (1,):
+            return self._state_one(float(t[0]))
         times = self.times
         x = np.interp(t, times, self.xy[:, 0])
         y = np.interp(t, times, self.xy[:, 1])
@@ -72,6 +77,24 @@ class TargetShip:
         moving = (t >= times[0]) & (t < times[-1])
         vel = np.where(moving[..., None], self._seg_velocity[seg], 0.0)
         return np.stack([x, y], axis=-1), self._seg_heading[seg], vel
+
+    def _state_one(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`state` at one time (a ROS sim's world: one environment), in Python floats: the
+        numpy calls' overhead was most of a sim step's ship cost. The same arithmetic as
+        ``np.interp`` (the leg's slope, ``slope * (t - t_j) + xy_j``), so the result is equal to
+        the bit (``test_scenarios.py``)."""
+        times, xy = self.times, self.xy
+        n = len(times)
+        if t < times[0]:
+            j, pos, vel = 0, xy[0].copy(), np.zeros(2)
+        elif t >= times[-1]:
+            j, pos, vel = n - 2, xy[-1].copy(), np.zeros(2)
+        else:
+            j = bisect.bisect_right(self._times_list, t) - 1
+            vel = self._seg_velocity[j].copy()
+            dt = t - times[j]
+            pos = np.array([vel[0] * dt + xy[j, 0], vel[1] * dt + xy[j, 1]]) if t != times[j] else xy[j].copy()
+        return pos[None], self._seg_heading[j:j + 1].copy(), vel[None]
 
 
 @dataclass(frozen=True)
