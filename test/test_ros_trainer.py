@@ -135,15 +135,23 @@ def test_trainer_node_learns_gppo_from_two_lockstep_sims(processes, probe, tmp_p
     bag = tmp_path / "trainer_bag"
     T, seed = 16, 3
     ckpt_msgs = []
-    probe.create_subscription(String, "/trainer/checkpoint", lambda m: ckpt_msgs.append(m.data), CHECKPOINT_QOS)
+    ckpt_sub = probe.create_subscription(String, "/trainer/checkpoint", lambda m: ckpt_msgs.append(m.data),
+                                         CHECKPOINT_QOS)
 
+    # the trainer first, and the sims only once the probe has matched its checkpoint publisher:
+    # no checkpoint can be saved before the sims run, so both are published to a matched reader
+    # (the topic keeps only the last one for a late joiner; with the sims started first, a busy
+    # machine once let the first checkpoint go out before the probe had matched, 1 of 10 runs)
+    trainer = processes.start("trainer", TRAINER, *_args(
+        algorithm="gppo", namespaces="[/w1,/w2]", rollout_steps=T, total_steps=4 * T, seed=seed, out=str(out),
+        record=str(bag), scenario=str(scenario), checkpoint_every=1))
+    wait_for(lambda: ckpt_sub.get_publisher_count() >= 1 or trainer.poll() is not None, 60.0,
+             what="the probe matched with trainer/checkpoint's publisher")
+    assert trainer.poll() is None, processes.log("trainer")
     sim_bags = {ns: tmp_path / f"sim{ns.replace('/', '_')}_bag" for ns in ("/w1", "/w2")}
     sims = {ns: processes.start(f"sim{ns.replace('/', '_')}", SIM, *_args(ns, scenario=str(scenario), seed=s,
                                                                             record=str(sim_bags[ns])))
             for ns, s in (("/w1", 0), ("/w2", 100))}
-    trainer = processes.start("trainer", TRAINER, *_args(
-        algorithm="gppo", namespaces="[/w1,/w2]", rollout_steps=T, total_steps=4 * T, seed=seed, out=str(out),
-        record=str(bag), scenario=str(scenario), checkpoint_every=1))
     try:
         rc = trainer.wait(timeout=120)
     except Exception:
