@@ -92,8 +92,8 @@ class TargetShip:
         else:
             j = bisect.bisect_right(self._times_list, t) - 1
             vel = self._seg_velocity[j].copy()
-            dt = t - times[j]
-            pos = np.array([vel[0] * dt + xy[j, 0], vel[1] * dt + xy[j, 1]]) if t != times[j] else xy[j].copy()
+            dt = t - times[j]  # 0 at a waypoint, which then gives xy_j exactly, as np.interp does
+            pos = np.array([vel[0] * dt + xy[j, 0], vel[1] * dt + xy[j, 1]])
         return pos[None], self._seg_heading[j:j + 1].copy(), vel[None]
 
 
