@@ -41,10 +41,11 @@ def test_killed_follower_is_counted_and_a_restarted_one_takes_over(processes, pr
     for i in (1, 3):
         _node(processes, f"f{i}", "usv_formation.ros.follower_node", follower_id=i, scenario=sc, policy="forca")
     sim = _node(processes, "sim", "usv_formation.ros.sim_node", scenario=sc, mode="lockstep", record=str(bag),
-                lockstep_timeout_s=0.3, dead_after_misses=3, dead_agent_policy="stop", max_steps=2400)
-    # (episodes follow one another until max_steps, so the run outlasts the outage: while
-    # follower 2 is dead the sim runs unhindered, 450-770 steps in the 4.5-7 s until the restarted
-    # node answers, so the run is long enough for the restarted node to answer most of it)
+                lockstep_timeout_s=0.3, dead_after_misses=3, dead_agent_policy="stop", max_steps=1_000_000)
+    # (episodes follow one another until max_steps, which is out of reach: the test ends the run
+    # with SIGINT once the restarted node has answered long enough. A fixed max_steps raced the
+    # restart: while follower 2 is dead the sim runs unhindered, and on a fast machine it used up
+    # 2400 steps before the restarted node had started and matched)
     # let the formation get going (steps answered by everyone), then kill follower 2 without
     # warning; restart it once the sim has declared it dead (and goes on without it)
     def going():
@@ -59,8 +60,13 @@ def test_killed_follower_is_counted_and_a_restarted_one_takes_over(processes, pr
     wait_for(lambda: last.get("total_steps", 0) > dead_at["total_steps"] + 5, 60.0,
              what="the sim to go on without follower_2")
     f2b = _node(processes, "f2b", "usv_formation.ros.follower_node", follower_id=2, scenario=sc, policy="forca")
-    sim.wait(timeout=180)
-    assert sim.returncode == 0, processes.log("sim")
+    alive_at = wait_for(lambda: sim.poll() is None and last.get("dead") == [] and dict(last), 120.0,
+                        what="the restarted follower_2 to be waited for again")
+    # run on until the steps answered since the revival outnumber all steps before it, so that
+    # the restarted node has answered more than half of the run; then end the run as a user would
+    wait_for(lambda: sim.poll() is None and last.get("total_steps", 0) > 2 * alive_at["total_steps"] + 50, 180.0,
+             what="the restarted follower_2 to answer for as many steps as came before")
+    assert processes.stop(sim, sig=signal.SIGINT, timeout=60) == 0, processes.log("sim")
     assert f2b.poll() is None  # the restarted node was still serving
     statuses = _statuses(bag)
     final = statuses[-1]
