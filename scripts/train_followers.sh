@@ -11,9 +11,11 @@
 #                    ending only once every follower is parked (--park-error 1.0).
 #   2, 3, 4 followers: 800 k steps each fine-tuned from (4), the recipe of (4); mha_mappo's
 #                3 followers with a fifth of the obstacles lying still (--static-fraction 0.2).
-# Usage: bash scripts/train_followers.sh mha_mappo|mappo OUTDIR [6|all]
+# Usage: bash scripts/train_followers.sh mha_mappo|mappo OUTDIR [6|all [TRAIN ARGS...]]
 #   6: the 6-follower model only (OUTDIR/stage5/<algo>_6.pt);
 #   all (default): then 2, 3 and 4.
+#   TRAIN ARGS go to every stage's `train followers` (e.g. --features lidar_orca_motion_fellows
+#   to train the whole lineage on other features); give the same ones again to resume.
 # One torch and one numba thread per run (deterministic under the seed). Each stage's
 # checkpoint and sidecar stay in OUTDIR/stage*/ and OUTDIR/f*/; a stage whose checkpoint is
 # done is skipped, so an interrupted run goes on where it stopped: stages 2 and 3 from their
@@ -24,6 +26,8 @@ set -euo pipefail
 algo="${1:?algorithm: mha_mappo or mappo}"
 out="${2:?output directory}"
 which="${3:-all}"
+shift $(( $# < 3 ? $# : 3 ))
+more=("$@")   # the extra arguments for every stage
 case "$algo" in mha_mappo|mappo) ;; *) echo "algorithm must be mha_mappo or mappo, got '$algo'" >&2; exit 2;; esac
 case "$which" in 6|all) ;; *) echo "third argument must be 6 or all, got '$which'" >&2; exit 2;; esac
 export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1
@@ -35,9 +39,9 @@ fine=(--obstacles 10 --steps 800000 --lr 1.5e-4 --gamma 0.99 --success-reward 30
 stage() {  # stage NAME DONEFILE ARGS...: run `usv-formation train followers ARGS` unless DONEFILE exists
   local name="$1" done="$2"; shift 2
   [ -f "$done" ] && { echo "[train_followers] $name: done before, skipped"; return; }
-  echo "[train_followers] $name: $uf train followers $*"
+  echo "[train_followers] $name: $uf train followers $* ${more[*]+${more[*]}}"
   local t0; t0=$(date +%s)
-  "$uf" train followers "$@"
+  "$uf" train followers "$@" ${more[@]+"${more[@]}"}
   touch "$done"
   printf '%s\t%s\n' "$name" "$(( $(date +%s) - t0 ))" >> "$out/times.tsv"
 }
