@@ -25,8 +25,8 @@ the DAgger from the MPC teacher and MAPPO in one run): its lineage is that comma
 the run's own sidecar (``reproduce``), and ``EVAL.json`` an ``evaluate --json`` of exactly
 these weights.
 
-``TRAIN_DIR`` is the script's output folder (``stage1/``..``stage5/`` the 6-follower model's
-five runs, ``stage5/`` the model; ``f2/``..``f4/`` the 2-4 follower models where trained). The shipped sidecar is the training
+``TRAIN_DIR`` is the script's output folder (``stage1/``..``stage6/`` the 6-follower model's
+six runs, ``stage6/`` the model; ``f2/``..``f4/`` the 2-4 follower models where trained). The shipped sidecar is the training
 run's own, plus ``lineage`` (each stage's command, steps and wall time, read from each run's
 sidecar), ``reproduce`` (the one command that trains them all) and ``sha256`` of the weights.
 With ``EVAL_DIR``, the evaluation JSON ``new_<algorithm>_<F>.json`` written by
@@ -71,7 +71,7 @@ def _stage(k: int, side: dict, steps: int, wall: float, note: str) -> dict:
 
 def ship(algo: str, train: Path, evals: Path | None) -> None:
     """The models of one ``scripts/train_followers.sh ALGORITHM TRAIN_DIR``: the 6-follower model
-    of stage 5 (stages 1-3 are resumes of one run, stages 4 and 5 fine-tunes by ``--init``) and,
+    of stage 6 (stages 1-3 are resumes of one run, stages 4-6 fine-tunes by ``--init``) and,
     where they were trained, the 2-4 follower models from stage 4."""
     reproduce = f"bash scripts/train_followers.sh {algo} {train}"
     sides = [json.loads((train / f"stage{k}" / f"{algo}_6.json").read_text()) for k in (1, 2, 3, 4)]
@@ -90,7 +90,10 @@ def ship(algo: str, train: Path, evals: Path | None) -> None:
     five = json.loads((train / "stage5" / f"{algo}_6.json").read_text())
     lineage.append(_stage(5, five, five["steps"], five["train_wall_s"],
                           "fine-tuned (--init) from stage 4 with gatherings that end parked (--park-error)"))
-    models = {6: (train / "stage5" / f"{algo}_6.pt", lineage)}
+    six = json.loads((train / "stage6" / f"{algo}_6.json").read_text())
+    lineage.append(_stage(6, six, six["steps"], six["train_wall_s"],
+                          "fine-tuned (--init) from stage 5, its recipe with a success reward of 1000"))
+    models = {6: (train / "stage6" / f"{algo}_6.pt", lineage)}
     for n in (2, 3, 4):
         p = train / f"f{n}" / f"{algo}_{n}.pt"
         if not p.is_file():

@@ -8,11 +8,13 @@
 #                (4) 800 k steps fine-tuned from (3) at gamma 0.99 with the success reward and
 #                    bootstrapped time-limit cuts;
 #                (5) 800 k steps fine-tuned from (4), the recipe of (4), with the gatherings
-#                    ending only once every follower is parked (--park-error 1.0).
+#                    ending only once every follower is parked (--park-error 1.0);
+#                (6) 800 k steps fine-tuned from (5), the recipe of (5) with a success
+#                    reward of 1000 instead of 300.
 #   2, 3, 4 followers: 800 k steps each fine-tuned from (4), the recipe of (4); mha_mappo's
 #                3 followers with a fifth of the obstacles lying still (--static-fraction 0.2).
 # Usage: bash scripts/train_followers.sh mha_mappo|mappo OUTDIR [6|all [TRAIN ARGS...]]
-#   6: the 6-follower model only (OUTDIR/stage5/<algo>_6.pt);
+#   6: the 6-follower model only (OUTDIR/stage6/<algo>_6.pt);
 #   all (default): then 2, 3 and 4.
 #   TRAIN ARGS go to every stage's `train followers` (e.g. --features lidar_orca_motion_fellows
 #   to train the whole lineage on other features); give the same ones again to resume.
@@ -60,9 +62,13 @@ stage stage3 "$out/stage3/done" --algorithm "$algo" --followers 6 --obstacles 10
   --steps 2400000 --lr 1.5e-4 \
   --gather-fraction 0.25 --resume "$s3" --out "$s3"
 stage stage4 "$out/stage4/done" --algorithm "$algo" --followers 6 "${fine[@]}" --init "$s3" --out "$s4"
-mkdir -p "$out/stage5"; six="$out/stage5/${algo}_6.pt"
+mkdir -p "$out/stage5" "$out/stage6"; s5="$out/stage5/${algo}_6.pt"; six="$out/stage6/${algo}_6.pt"
 stage stage5 "$out/stage5/done" --algorithm "$algo" --followers 6 "${fine[@]}" --park-error 1.0 --park-speed 0.2 \
-  --init "$s4" --out "$six"
+  --init "$s4" --out "$s5"
+# (6): the recipe of (5) with the success reward at 1000 (docs/followers.md, "A larger success reward")
+stage stage6 "$out/stage6/done" --algorithm "$algo" --followers 6 --obstacles 10 --steps 800000 --lr 1.5e-4 \
+  --gamma 0.99 --success-reward 1000 --bootstrap-timeouts --gather-fraction 0.25 --park-error 1.0 --park-speed 0.2 \
+  --init "$s5" --out "$six"
 if [ "$which" = all ]; then
   for n in 2 3 4; do
     extra=()
