@@ -252,6 +252,55 @@ def test_park_error_leaves_an_episode_with_a_moving_leader_as_it_was():
             FormationTask("triangle_static", 1, **bad)
 
 
+def _arena_home(task, offset_m: float, surge: float = 0.0):
+    """A random arena's leader at rest on its goal, its followers ``offset_m`` beside their places
+    (along +x) at ``surge`` m/s, the one obstacle moved far off: the end of a cruise."""
+    from usv_formation.core import formation as fm
+
+    w = task.world
+    eta = w.vessels.eta.copy()
+    eta[0, 0, :2] = w.goal[0]
+    places = fm.expected_positions(eta[0, 0, :2], eta[0, 0, 2], w.scenario.offsets_d, w.scenario.offsets_theta)
+    eta[0, 1:, :2] = places + np.array([offset_m, 0.0])
+    eta[0, 1:, 2] = eta[0, 0, 2]
+    nu = np.zeros_like(eta)
+    nu[0, 1:, 0] = surge
+    w.vessels.reset(eta, nu)
+    w.circles[0, :, :2] = w.goal[0] + 1000.0
+    w.sense(None)
+
+
+@pytest.mark.parametrize("offset_m, surge, park_at_goal, succeeds", [
+    (1.5, 0.0, False, True),  # within d_e^2: the paper's end, park_error or not (no leader holding station)
+    (1.5, 0.0, True, False),  # not within the park's 1 m
+    (0.5, 0.0, True, True),   # parked
+    (0.5, 1.0, True, False),  # in place but still under way at 1 m/s
+])
+def test_park_at_goal_ends_a_random_arena_episode_on_the_park(offset_m, surge, park_at_goal, succeeds):
+    """``park_at_goal`` (a training option): the random arena's episodes, whose leader cruises and
+    stops at its goal, end on the park too; without it ``park_error`` acts only on gatherings."""
+    over = {"n_dynamic_obstacles": 1, "formation": {"layout": "ring", "n_followers": 3, "spacing": 20.0}}
+    task = FormationTask("random_arena", 1, auto_reset=False, overrides=over, park_error=1.0, park_speed=0.2,
+                         park_at_goal=park_at_goal)
+    task.reset(seeds=[5])
+    assert not task.world.gather[0]
+    _arena_home(task, offset_m, surge)
+    _, _, term, _, info = task.step(np.zeros((1, 3, 2)))
+    assert not info["collision"][0]
+    assert task.leader_reached[0]
+    assert bool(info["success"][0]) is succeeds
+    assert bool(term[0]) is succeeds
+
+
+def test_park_at_goal_needs_a_park_error():
+    with pytest.raises(ValueError, match="park_at_goal needs park_error > 0"):
+        FormationTask("random_arena", 1, park_at_goal=True)
+    from usv_formation.learn.mappo import MAPPOConfig
+
+    with pytest.raises(ValueError, match="park_at_goal needs park_error > 0"):
+        MAPPOConfig(park_at_goal=True).validate()
+
+
 def test_the_world_marks_the_gathering_episodes():
     from usv_formation.core.scenario import sample_random_episodes
     from usv_formation.core.world import World

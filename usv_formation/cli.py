@@ -179,7 +179,7 @@ def _cmd_train(args) -> int:
                           gather_fraction=args.gather_fraction, static_fraction=args.static_fraction,
                           bootstrap_timeouts=args.bootstrap_timeouts,
                           success_hold_s=args.success_hold, park_error=args.park_error,
-                          park_speed=args.park_speed)
+                          park_speed=args.park_speed, park_at_goal=args.park_at_goal)
         if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
             cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
         trainer = MAPPOTrainer(cfg)
@@ -485,6 +485,9 @@ def main(argv=None) -> int:
                         "within M m of its place and below --park-speed (ours; 0: within d_e^2, as evaluation counts it)")
     t.add_argument("--park-speed", type=float, default=0.2, metavar="MPS",
                    help="followers: the speed below which a follower counts as parked (with --park-error)")
+    t.add_argument("--park-at-goal", action="store_true",
+                   help="followers: the random arena's episodes too succeed only on the park (--park-error, "
+                        "--park-speed) once the leader is at its goal (ours; training only, evaluation counts d_e^2)")
     t.add_argument("--bootstrap-timeouts", action="store_true",
                    help="followers: bootstrap an episode cut by the time limit with the critic's value instead of counting it as an end")
     t.add_argument("--seed", type=int, default=0)

@@ -154,7 +154,7 @@ class FormationTask(_Task):
                  overrides=None, reward_params: FollowerRewardParams | None = None, auto_reset: bool = True,
                  leader_controller: Callable[[World], np.ndarray] | None = None, disturbance: str | None = None,
                  observations: bool = True, features: str = "lidar_orca", success_hold_s: float = 0.0,
-                 park_error: float | None = None, park_speed: float | None = None):
+                 park_error: float | None = None, park_speed: float | None = None, park_at_goal: bool = False):
         sc = self._scenario(scenario, overrides)
         self.world = World(sc, n_envs, with_followers=True, seed=seed, disturbance=disturbance)
         if not (math.isfinite(success_hold_s) and success_hold_s >= 0.0):
@@ -175,6 +175,16 @@ class FormationTask(_Task):
         # being trained on the stop itself: they arrive at 1-2 m/s and end up 0.5-2.5 m off.
         self.park_error, self.park_speed = float(park_error), float(park_speed)
         self.station_keeping = sc.cruise_speed == 0.0
+        # training only (ours, off): the park also ends the random arena's episodes, where the
+        # leader stops at its goal and the followers come in behind it. With the paper's end
+        # (every follower within d_e^2) an episode succeeds as the last follower crosses 2 m at
+        # speed, so the stop is never trained there, and in the timeouts followers that had come
+        # within 2 m slid on 1.5-2.6 m after the stop and were left stopped out of place
+        # (docs/followers.md, "The park at the goal")
+        self.park_at_goal = bool(park_at_goal)
+        if self.park_at_goal and not self.park_error > 0:
+            raise ValueError("park_at_goal needs park_error > 0 (the park it ends on), got "
+                             f"park_error = {self.park_error!r}")
         self.formed_steps = np.zeros(n_envs, dtype=np.int64)
         self.rp = reward_params or load_reward_params()[1]
         self.auto_reset = auto_reset
@@ -241,7 +251,7 @@ class FormationTask(_Task):
         reward, parts = follower_reward(o["follower_error"], v_new, o["speed"][:, 1:], d_m, collided[:, 1:], self.rp)
         any_collision = collided.any(axis=-1)
         formed = fm.formed(o["follower_error"], o["speed"][:, 1:], self.rp.max_error, self.park_error,
-                           self.park_speed, w.gather | self.station_keeping)
+                           self.park_speed, w.gather | self.station_keeping | self.park_at_goal)
         held = self.leader_reached & formed & ~any_collision
         self.formed_steps = np.where(held, self.formed_steps + 1, 0)
         success = held & (self.formed_steps > self.success_hold_steps)

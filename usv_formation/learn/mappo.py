@@ -67,6 +67,9 @@ class MAPPOConfig(PPOConfig):
     # parked, within park_error m of its place and below park_speed m/s (0: within d_e^2, as evaluation)
     park_error: float = 0.0
     park_speed: float = 0.2
+    # training only: the random arena's episodes end on the park as well, once the leader is home
+    # (core.tasks.FormationTask's park_at_goal; needs park_error > 0)
+    park_at_goal: bool = False
 
     def validate(self) -> None:
         super().validate()
@@ -83,6 +86,8 @@ class MAPPOConfig(PPOConfig):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.park_at_goal and not self.park_error > 0:
+            raise ValueError(f"park_at_goal needs park_error > 0 (the park it ends on), got {self.park_error!r}")
         if not (0.0 <= self.static_fraction <= 1.0):
             raise ValueError(f"static_fraction must be in [0, 1], got {self.static_fraction!r}")
         if not (0.0 <= self.gather_fraction <= 1.0):
@@ -118,7 +123,8 @@ def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True, ob
                          overrides=formation_overrides(cfg), observations=observations, disturbance=disturbance,
                          features=getattr(cfg, "features", "lidar_orca"),
                          success_hold_s=getattr(cfg, "success_hold_s", 0.0),
-                         park_error=getattr(cfg, "park_error", None), park_speed=getattr(cfg, "park_speed", None))
+                         park_error=getattr(cfg, "park_error", None), park_speed=getattr(cfg, "park_speed", None),
+                         park_at_goal=getattr(cfg, "park_at_goal", False))
     if cfg.leader == "gppo":  # the trained leader driving the virtual leader (policies.leaders: speed, slow-down, hold)
         from ..policies import LeaderContext
         from ..policies.engine import EngineLeader
