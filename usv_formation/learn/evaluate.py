@@ -142,7 +142,8 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
                        layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena",
                        baseline_params=None, slow_speed: float = 0.5, disturbance: str | None = None,
                        policy_options: dict | None = None, gather_fraction: float = 0.0,
-                       park_error: float | None = None, park_speed: float | None = None) -> dict:
+                       park_error: float | None = None, park_speed: float | None = None,
+                       park_at_goal: bool = False) -> dict:
     """Run ``episodes`` formation episodes (episode k on seed + k) with the followers driven by
     ``policy`` ('mha_mappo' / 'mappo' with ``model``, or 'forca', 'fapf') behind the ``leader``
     ('gppo': the shipped or given G-PPO model; 'los'). Success: the leader at its goal and every
@@ -157,7 +158,9 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     the leader holding station among followers 40-90 m out (Fig. 10's task); ``park_error`` /
     ``park_speed``: such an episode succeeds only once every follower is within park_error m of
     its place and below park_speed m/s (:class:`usv_formation.core.tasks.FormationTask`; None: the
-    scenario's, 0 off). ``bench/follower_parking.py`` measures the park with them."""
+    scenario's, 0 off). ``bench/follower_parking.py`` measures the park with them. ``park_at_goal``
+    (with ``park_error``): the random arena's episodes too end only on the park once the leader is
+    home (the training option of that name; a diagnostic here, the success of the paper is d_e^2)."""
     from types import SimpleNamespace
 
     from ..policies import FOLLOWER_POLICIES as REGISTRY, FollowerContext
@@ -168,7 +171,8 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
         raise ValueError(f"policy {policy!r} is unknown; allowed: {list(FOLLOWER_POLICIES)}")
     cfg = SimpleNamespace(reward_overrides={}, scenario=scenario, n_dynamic_obstacles=obstacles, layout=layout,
                           n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "",
-                          gather_fraction=float(gather_fraction), park_error=park_error, park_speed=park_speed)
+                          gather_fraction=float(gather_fraction), park_error=park_error, park_speed=park_speed,
+                          park_at_goal=bool(park_at_goal))
     # every follower policy acts on the senses (as in its node): the task's own features would go unused
     task = make_formation_task(cfg, episodes, seed, auto_reset=False, observations=False, disturbance=disturbance)
     task.reset(seeds=seed + np.arange(episodes))
