@@ -5,6 +5,7 @@ resuming, imitation of F-ORCA, and the trained leader driving a formation."""
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer  # noqa: E402
 from usv_formation.policies.networks import AttentionCritic, ConcatCritic, make_critic  # noqa: E402
 from usv_formation.policies.checkpoints import FollowerActorNet, shipped_model  # noqa: E402
 from usv_formation.policies.leaders import GPPOPolicy  # noqa: E402
-from usv_formation.learn.ppo_losses import clipped_surrogate, clipped_value_loss, gae  # noqa: E402
+from usv_formation.learn.ppo_losses import clipped_surrogate, clipped_value_loss, gae, mean_bound_penalty  # noqa: E402
 
 
 def small_cfg(**kw) -> MAPPOConfig:
@@ -414,3 +415,40 @@ def test_static_fraction_reaches_the_training_arena_only():
     assert still.any() and (~still).any()
     with pytest.raises(ValueError, match="static_fraction"):
         small_cfg(static_fraction=-0.1).validate()
+
+
+def test_mean_bound_penalty_hand_values_and_its_pull():
+    """E[max(|mu| - 1, 0)^2]: nothing inside the box; outside, a gradient back towards it."""
+    mu = torch.tensor([0.5, -1.5, 2.0, -1.0], requires_grad=True)
+    p = mean_bound_penalty(mu)
+    assert p.item() == pytest.approx((0.0 + 0.25 + 1.0 + 0.0) / 4)
+    p.backward()
+    # d/dmu of (|mu| - 1)^2 / 4 = 2 (|mu| - 1) sign(mu) / 4: zero inside, pointing outwards outside
+    np.testing.assert_allclose(mu.grad.numpy(), [0.0, -0.25, 0.5, 0.0], atol=1e-7)
+
+
+def test_reset_log_std_replaces_the_init_models_std_and_mean_bound_is_checked(tmp_path):
+    from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer
+
+    base = dict(n_followers=2, n_dynamic_obstacles=1, n_envs=2, total_steps=64, rollout_steps=16, seq_len=8,
+                pretrain_iterations=0, leader="los")
+    src = MAPPOTrainer(MAPPOConfig(**base))
+    with torch.no_grad():
+        src.model.actor.log_std.fill_(-2.3)
+    state = src.model.state_dict()
+    kept = MAPPOTrainer(MAPPOConfig(**base))
+    kept.load_init(state)
+    np.testing.assert_allclose(kept.model.actor.log_std.detach().numpy(), -2.3)
+    reset = MAPPOTrainer(MAPPOConfig(**base, reset_log_std=-1.5))
+    loaded = reset.load_init(state)
+    np.testing.assert_allclose(reset.model.actor.log_std.detach().numpy(), -1.5)
+    assert "log std reset to -1.5" in loaded
+    # the mean itself is the model's: equal actions in the same state
+    obs = torch.randn(3, reset.n_obs)
+    h = reset.model.actor.initial_state(3)
+    a1, _ = reset.model.actor.act_deterministic(obs, h, torch.ones(3))
+    a2, _ = kept.model.actor.act_deterministic(obs, h, torch.ones(3))
+    torch.testing.assert_close(a1, a2)
+    for bad in ({"mean_bound_coef": -1.0}, {"mean_bound_coef": math.nan}, {"reset_log_std": 3.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            MAPPOConfig(**base, **bad).validate()

@@ -170,6 +170,11 @@ def _cmd_train(args) -> int:
     else:
         from .learn.mappo import MAPPOConfig, MAPPOTrainer
 
+        if args.reset_log_std is not None and not args.init:
+            print(f"usv-formation: error: --reset-log-std {args.reset_log_std:g} acts on the model of --init, "
+                  "and no --init was given", file=sys.stderr)
+            return 2
+
         cfg = MAPPOConfig(n_followers=args.followers, critic="mha" if args.algorithm == "mha_mappo" else "concat",
                           leader=args.leader, leader_model=args.leader_model or "", n_dynamic_obstacles=args.obstacles,
                           n_envs=args.envs or 64, total_steps=args.steps, seed=args.seed, actor_lr=args.lr,
@@ -179,7 +184,8 @@ def _cmd_train(args) -> int:
                           gather_fraction=args.gather_fraction, static_fraction=args.static_fraction,
                           bootstrap_timeouts=args.bootstrap_timeouts,
                           success_hold_s=args.success_hold, park_error=args.park_error,
-                          park_speed=args.park_speed, park_at_goal=args.park_at_goal)
+                          park_speed=args.park_speed, park_at_goal=args.park_at_goal,
+                          mean_bound_coef=args.mean_bound, reset_log_std=args.reset_log_std)
         if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
             cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
         trainer = MAPPOTrainer(cfg)
@@ -485,6 +491,12 @@ def main(argv=None) -> int:
                         "within M m of its place and below --park-speed (ours; 0: within d_e^2, as evaluation counts it)")
     t.add_argument("--park-speed", type=float, default=0.2, metavar="MPS",
                    help="followers: the speed below which a follower counts as parked (with --park-error)")
+    t.add_argument("--mean-bound", type=float, default=0.0, metavar="W",
+                   help="followers: weight of a penalty on the actor's mean outside the action box, "
+                        "W E[max(|mu| - 1, 0)^2] (ours; 0: off, the paper's loss)")
+    t.add_argument("--reset-log-std", type=float, default=None, metavar="X",
+                   help="followers: with --init, set the actor's log standard deviation to X (in the unit "
+                        "action box) instead of the model's")
     t.add_argument("--park-at-goal", action="store_true",
                    help="followers: the random arena's episodes too succeed only on the park (--park-error, "
                         "--park-speed) once the leader is at its goal (ours; training only, evaluation counts d_e^2)")

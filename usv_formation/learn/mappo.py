@@ -30,7 +30,7 @@ from ..core.rewards import load_reward_params
 from ..core.observations import follower_feature_size
 from ..core.tasks import FormationTask
 from ..policies.networks import GaussianGRUActor, make_critic
-from .ppo_losses import clipped_surrogate, clipped_value_loss, gae
+from .ppo_losses import clipped_surrogate, clipped_value_loss, gae, mean_bound_penalty
 from .training import (PPOConfig, load_training_state, recent_episodes, save_training_state, sequence_chunks,
                        train_loop)
 
@@ -70,6 +70,13 @@ class MAPPOConfig(PPOConfig):
     # training only: the random arena's episodes end on the park as well, once the leader is home
     # (core.tasks.FormationTask's park_at_goal; needs park_error > 0)
     park_at_goal: bool = False
+    # ours (0: off, the paper's loss): weight of ppo_losses.mean_bound_penalty, which keeps the
+    # actor's Gaussian mean near the action box so that its samples still explore where it sits
+    # at a bound (a follower stopped out of place, its speed mean below the box)
+    mean_bound_coef: float = 0.0
+    # with --init: the actor's log standard deviation is set to this instead of the model's (None:
+    # the model's); a finished model's std (0.1 in the unit box) explores too little to leave a habit
+    reset_log_std: float | None = None
 
     def validate(self) -> None:
         super().validate()
@@ -86,6 +93,11 @@ class MAPPOConfig(PPOConfig):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not (math.isfinite(self.mean_bound_coef) and self.mean_bound_coef >= 0.0):
+            raise ValueError(f"mean_bound_coef must be a finite number >= 0, got {self.mean_bound_coef!r}")
+        if self.reset_log_std is not None and not (math.isfinite(self.reset_log_std) and -5.0 <= self.reset_log_std <= 1.0):
+            raise ValueError(f"reset_log_std must be a number in [-5, 1] (a standard deviation of 0.007-2.7 in the "
+                             f"unit action box), got {self.reset_log_std!r}")
         if self.park_at_goal and not self.park_error > 0:
             raise ValueError(f"park_at_goal needs park_error > 0 (the park it ends on), got {self.park_error!r}")
         if not (0.0 <= self.static_fraction <= 1.0):
@@ -207,6 +219,10 @@ class MAPPOTrainer:
         if critic.keys() == own.keys() and all(critic[k].shape == own[k].shape for k in own):
             self.model.critic.load_state_dict(critic)
             loaded.append("critic")
+        if self.cfg.reset_log_std is not None:
+            with torch.no_grad():
+                self.model.actor.log_std.fill_(self.cfg.reset_log_std)
+            loaded.append(f"log std reset to {self.cfg.reset_log_std:g}")
         self.cfg.pretrain_iterations = 0
         return loaded
 
@@ -259,12 +275,13 @@ class MAPPOTrainer:
             for mb in perm.chunk(cfg.minibatches):
                 B = mb.numel()
                 h = data["h"][0, mb].reshape(B * N, -1)
-                logps, ents = [], []
+                logps, ents, mus = [], [], []
                 for t in range(L):
                     dist, h = self.model.actor.step(data["obs"][t, mb].reshape(B * N, -1), h,
                                                     data["start"][t, mb].repeat_interleave(N))
                     logps.append(dist.log_prob(data["act"][t, mb].reshape(B * N, 2)).sum(-1).view(B, N))
                     ents.append(dist.entropy().sum(-1))
+                    mus.append(dist.loc)
                 logp, ent = torch.stack(logps), torch.stack(ents)
                 val = self.model.critic(data["obs"][:, mb].reshape(L * B, N, -1)).view(L, B, N)
                 adv = data["adv"][:, mb]
@@ -273,6 +290,8 @@ class MAPPOTrainer:
                 policy_loss = clipped_surrogate(ratio, adv, cfg.clip)  # eq. 15
                 value_loss = clipped_value_loss(val, data["val"][:, mb], data["ret"][:, mb], cfg.value_clip)  # eq. 13
                 loss = policy_loss + value_loss - cfg.entropy_coef * ent.mean()
+                if cfg.mean_bound_coef:
+                    loss = loss + cfg.mean_bound_coef * mean_bound_penalty(torch.stack(mus))
                 self.opt.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)

@@ -5,6 +5,8 @@ as functions that tests can check by hand.
 - ``clipped_surrogate``: eqs. 6-7 / 15, -E[min(eta A, clip(eta, 1-eps, 1+eps) A)], eta the
   probability ratio.
 - ``clipped_value_loss``: eq. 13, E[max((V - y)^2, (clip(V, V_old - eps, V_old + eps) - y)^2)].
+- ``mean_bound_penalty`` (ours, not the paper's): E[max(|mu| - 1, 0)^2] over the Gaussian's mean in
+  the normalised action box [-1, 1].
 """
 
 from __future__ import annotations
@@ -19,6 +21,18 @@ def clipped_surrogate(ratio: torch.Tensor, adv: torch.Tensor, clip: float) -> to
 def clipped_value_loss(value: torch.Tensor, old_value: torch.Tensor, target: torch.Tensor, clip: float) -> torch.Tensor:
     v_clipped = old_value + (value - old_value).clamp(-clip, clip)
     return torch.max((value - target).pow(2), (v_clipped - target).pow(2)).mean()
+
+
+def mean_bound_penalty(mu: torch.Tensor, bound: float = 1.0) -> torch.Tensor:
+    """E[max(|mu| - bound, 0)^2]: how far the policy's mean lies outside the action box.
+
+    The environment clips a sampled action to the box, so a mean well outside it (with a small
+    standard deviation) makes every sample the same clipped action: the returns then tell the
+    policy nothing about moving back inside, and PPO's gradient there is noise. The shipped
+    followers' speed mean sat at -1.2 (std 0.1) in the followers stopped out of place at a
+    timeout: 19 of 20 of them below -1, so almost no sample ever moved the hull
+    (docs/followers.md, "Means outside the action box")."""
+    return torch.relu(mu.abs() - bound).pow(2).mean()
 
 
 def gae(rew: torch.Tensor, val: torch.Tensor, done: torch.Tensor, last_val: torch.Tensor, gamma: float,
