@@ -313,6 +313,12 @@ def test_cli_refuses_bad_training_and_evaluation_input(capsys):
     assert "n_followers must be >= 2" in capsys.readouterr().err
     assert main(["evaluate", "--policy", "mha_mappo", "--followers", "5", "--obstacles", "1", "--episodes", "2"]) == 2
     assert "mha_mappo_5_followers.pt does not exist" in capsys.readouterr().err
+    assert main(["train", "followers", "--steps", "10", "--reset-log-std", "-1.5"]) == 2
+    assert "--reset-log-std -1.5 acts on the model of --init" in capsys.readouterr().err
+    assert main(["train", "followers", "--steps", "10", "--park-at-goal"]) == 2
+    assert "park_at_goal needs park_error > 0" in capsys.readouterr().err
+    assert main(["train", "followers", "--steps", "10", "--mean-bound", "-1"]) == 2
+    assert "mean_bound_coef must be a finite number >= 0" in capsys.readouterr().err
 
 
 def test_a_still_leader_runs_across_a_thing_closing_on_it():
