@@ -433,7 +433,7 @@ def test_mean_bound_penalty_hand_values_and_its_pull():
     np.testing.assert_allclose(mu.grad.numpy(), [0.0, -0.25, 0.5, 0.0], atol=1e-7)
 
 
-def test_reset_log_std_replaces_the_init_models_std_and_mean_bound_is_checked(tmp_path):
+def test_reset_log_std_replaces_the_init_models_std_and_mean_bound_is_checked():
     from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer
 
     base = dict(n_followers=2, n_dynamic_obstacles=1, n_envs=2, total_steps=64, rollout_steps=16, seq_len=8,

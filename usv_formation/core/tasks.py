@@ -180,7 +180,7 @@ class FormationTask(_Task):
         # (every follower within d_e^2) an episode succeeds as the last follower crosses 2 m at
         # speed, so the stop is never trained there, and in the timeouts followers that had come
         # within 2 m slid on 1.5-2.6 m after the stop and were left stopped out of place
-        # (docs/followers.md, "The park at the goal")
+        # (docs/followers.md, "Where the stopped followers are, and why they stay")
         self.park_at_goal = bool(park_at_goal)
         if self.park_at_goal and not self.park_error > 0:
             raise ValueError("park_at_goal needs park_error > 0 (the park it ends on), got "

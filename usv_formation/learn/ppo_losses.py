@@ -29,9 +29,9 @@ def mean_bound_penalty(mu: torch.Tensor, bound: float = 1.0) -> torch.Tensor:
     The environment clips a sampled action to the box, so a mean well outside it (with a small
     standard deviation) makes every sample the same clipped action: the returns then tell the
     policy nothing about moving back inside, and PPO's gradient there is noise. The shipped
-    followers' speed mean sat at -1.2 (std 0.1) in the followers stopped out of place at a
-    timeout: 19 of 20 of them below -1, so almost no sample ever moved the hull
-    (docs/followers.md, "Means outside the action box")."""
+    followers' speed mean sat at a median -1.19 (std 0.1) in the followers stopped out of place
+    at a timeout, 18 of 19 of them below -1, so almost no sample ever moved the hull
+    (docs/followers.md, "Where the stopped followers are, and why they stay")."""
     return torch.relu(mu.abs() - bound).pow(2).mean()
 
 
