@@ -14,7 +14,13 @@ Nothing but transport and executor: the floor under any lockstep sim in rclpy.
 *Ours*: ``sim_node`` (``mode:=lockstep``, scenario ``six_dynamic``: 6 followers, 5 target
 ships), ``leader_node`` (LOS) and 6 ``follower_node`` (F-ORCA) processes, as a user would
 start them; steps/s from the sim's ``sim/status`` (JSON ``total_steps``), received by an
-observer node in this process, between the ``--warmup``-th status and the last one. Our
+observer node in this process, between the first status at or after the ``--warmup``-th step and
+the last one, timed by their DDS source timestamps (when the sim published them, as the bare sim
+times its own rounds). The observer keeps only the latest status (keep-last 1) and looks at it
+twice a second (``--observer sparse``, the default), so that its own Python does not load the two
+cores that the measured processes share; ``--observer every`` takes every status as it arrives
+(the way before 2026-12-24's seventh session, for comparison). Either way the sim has the
+observer as one reader of ``sim/status`` more than the bare sim has readers. Our
 nodes run on the EventsExecutor (``usv_formation.ros.node_common.make_executor``);
 ``--ours-executor single`` starts them with ``USV_ROS_EXECUTOR=single`` (rclpy's
 SingleThreadedExecutor) instead. The ratio is taken against bare ``procs`` with the same
@@ -99,9 +105,12 @@ def run_bare(env, log_dir: Path, executor: str, layout: str, rounds: int, warmup
 
 
 class StatusObserver:
-    """A node in this process that records (wall time, total_steps, status) of every ``sim/status``."""
+    """A node in this process that records (publish time, total_steps) of the ``sim/status`` samples it
+    takes: every one (``every``) or the latest at each look (``sparse``: keep-last 1, taken only when
+    :meth:`spin_for` looks; the time is the sample's DDS source timestamp either way, so a sample
+    that waited in the queue is still timed when the sim sent it)."""
 
-    def __init__(self, ns: str, domain_env: dict):
+    def __init__(self, ns: str, domain_env: dict, mode: str = "sparse"):
         import os
 
         os.environ.update({k: domain_env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR")})
@@ -114,21 +123,28 @@ class StatusObserver:
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx)
         self.node = rclpy.create_node("bench_status_observer", namespace=ns, context=self.ctx)
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
+        if mode not in ("sparse", "every"):
+            raise ValueError(f"observer mode {mode!r}: 'sparse' or 'every'")
+        self.mode = mode
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1 if mode == "sparse" else 50,
+                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
         self.samples: list[tuple[float, int]] = []
         self.last: dict | None = None
         self.node.create_subscription(String, "sim/status", self._cb, qos)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
 
-    def _cb(self, msg) -> None:
+    def _cb(self, msg, info) -> None:
         st = json.loads(msg.data)
-        self.samples.append((time.perf_counter(), int(st["total_steps"])))
+        self.samples.append((info["source_timestamp"] * 1e-9, int(st["total_steps"])))
         self.last = st
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
+        if self.mode == "sparse":  # sleep, then take the one sample kept (if any)
+            time.sleep(seconds)
+            self.ex.spin_once(timeout_sec=0.0)
+            return
         while time.monotonic() < end:
             self.ex.spin_once(timeout_sec=max(0.0, min(0.1, end - time.monotonic())))
 
@@ -165,22 +181,27 @@ def run_ours(env, log_dir: Path, steps: int, warmup: int, scenario: str, tag: st
             sim = pg.start_py(f"{tag}_sim", *sim_cmd)
         deadline = time.monotonic() + steps / 10 + 180
         cpu_at_warmup = None
+        own_at_warmup = own_at_end = None  # this process's CPU (the observer and the polling)
         while sim.poll() is None and time.monotonic() < deadline:
             observer.spin_for(0.5)
             cpu = dict(pg.cpu_snapshot())
             if cpu_at_warmup is None and observer.samples and observer.samples[-1][1] >= warmup:
                 cpu_at_warmup = (observer.samples[-1][1], cpu)
+                own_at_warmup = time.process_time()
             dead = [n for n, p in pg.procs if p is not sim and p.poll() is not None]
             if dead:
                 return {"error": f"{dead} exited early", "log": pg.log(dead[0])[-2000:]}
+        own_at_end = time.process_time()
         observer.spin_for(1.0)  # the sim lingers for its latched last status
         rc = sim.poll()
         sim_log = pg.log(f"{tag}_sim")
     s = observer.samples
-    if rc is None or len(s) < warmup + 10:
-        return {"error": f"sim rc {rc}, {len(s)} status samples", "log": sim_log[-2000:]}
+    timed = [i for i, (_, k) in enumerate(s) if k >= warmup]
+    if rc is None or len(timed) < 2 or s[-1][1] - s[timed[0]][1] < 10:
+        return {"error": f"sim rc {rc}, {len(s)} status samples ({len(timed)} after the warm-up)",
+                "log": sim_log[-2000:]}
     # first sample at or after the warm-up step, last sample
-    i0 = next(i for i, (_, k) in enumerate(s) if k >= warmup)
+    i0 = timed[0]
     (t0, k0), (t1, k1) = s[i0], s[-1]
     last = observer.last or {}
     cpu_ms_per_step = {}
@@ -190,11 +211,14 @@ def run_ours(env, log_dir: Path, steps: int, warmup: int, scenario: str, tag: st
             if c0 is not None:
                 cpu_ms_per_step[name.split("_", 2)[-1]] = round((c - c0) * 1e3 / (k1 - cpu_at_warmup[0]), 3)
     misses = last.get("misses", {})
+    observer_ms = (None if own_at_warmup is None or cpu_at_warmup is None or k1 <= cpu_at_warmup[0]
+                   else round((own_at_end - own_at_warmup) * 1e3 / (k1 - cpu_at_warmup[0]), 3))
     return {"steps": k1 - k0, "seconds": t1 - t0, "steps_per_s": (k1 - k0) / (t1 - t0), "total_steps": k1,
             "misses": sum(misses.values()) if isinstance(misses, dict) else misses, "misses_by_vessel": misses,
             "stale": last.get("stale"), "rejected": last.get("rejected"), "episode": last.get("episode"),
             "step_ms_last": last.get("step_ms"), "sim_rc": rc, "executor": executor,
             "cpu_ms_per_step": cpu_ms_per_step, "cpu_ms_per_step_total": round(sum(cpu_ms_per_step.values()), 3),
+            "observer_cpu_ms_per_step": observer_ms, "observer": observer.mode,
             "episode_ends": [ln.split("]: ", 1)[-1] for ln in sim_log.splitlines() if "episode" in ln and "ended" in ln]}
 
 
@@ -211,6 +235,9 @@ def main(argv=None) -> int:
     ap.add_argument("--ours-executor", choices=["single", "events"], default="events",
                     help="our nodes' executor (USV_ROS_EXECUTOR): 'events' (theirs by default) or 'single'")
     ap.add_argument("--no-bare", action="store_true", help="ours only")
+    ap.add_argument("--observer", choices=["sparse", "every"], default="sparse",
+                    help="how this process watches our sim/status: the latest twice a second (sparse) or "
+                         "every sample (every, the way before)")
     ap.add_argument("--profile", action="store_true", help="run our sim under cProfile (prof files in the log dir)")
     ap.add_argument("--py-spy", action="store_true",
                     help="sample our sim with py-spy (collapsed stacks in the log dir; pip install py-spy)")
@@ -230,7 +257,7 @@ def main(argv=None) -> int:
     results: dict = {"machine": machine_info(), "args": vars(args), "bare": {f"{e}/{lay}": [] for e, lay in configs},
                      "ours": [], "ratio": []}
     print(f"ROS_DOMAIN_ID={args.domain}, LOCALHOST discovery; logs in {log_dir}", flush=True)
-    observer = None if args.no_ours else StatusObserver("/bench_ours", env)
+    observer = None if args.no_ours else StatusObserver("/bench_ours", env, args.observer)
     try:
         for r in range(args.repeats):
             for e, lay in configs:
@@ -258,7 +285,8 @@ def main(argv=None) -> int:
                     print(f"[repeat {r + 1}] ours (sim_node + leader_node + 6 follower_node, {args.ours_executor}): "
                           f"{res['steps_per_s']:7.1f} steps/s over {res['steps']} steps, misses {res['misses']}, "
                           f"stale {res['stale']}" + (f"; ratio to bare {ref} {ratio:.2f}" if ratio else "")
-                          + f"; CPU ms/step {_cpu_line(res['cpu_ms_per_step'])}", flush=True)
+                          + f"; CPU ms/step {_cpu_line(res['cpu_ms_per_step'])}"
+                          + f"; observer ({res['observer']}) {res['observer_cpu_ms_per_step']} ms/step", flush=True)
             save(results, args.json)  # partial results survive an interrupted run
     finally:
         if observer is not None:
@@ -276,6 +304,7 @@ def main(argv=None) -> int:
         xs = [x.get("steps_per_s") for x in results["ours"]]
         summary["ours"] = median(xs)
         summary["cpu_ms_per_step ours"] = cpu = _median_cpu([x.get("cpu_ms_per_step") for x in results["ours"]])
+        summary["observer_cpu_ms_per_step"] = median([x.get("observer_cpu_ms_per_step") for x in results["ours"]])
         print(f"  ours ({args.ours_executor}){median(xs) or float('nan'):13.1f} steps/s   ({spread(xs)}); CPU ms/step "
               f"{_cpu_line(cpu)}")
         rs = [x for x in results["ratio"] if x is not None]

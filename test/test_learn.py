@@ -18,7 +18,8 @@ from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer  # noqa: E402
 from usv_formation.policies.networks import AttentionCritic, ConcatCritic, make_critic  # noqa: E402
 from usv_formation.policies.checkpoints import FollowerActorNet, shipped_model  # noqa: E402
 from usv_formation.policies.leaders import GPPOPolicy  # noqa: E402
-from usv_formation.learn.ppo_losses import clipped_surrogate, clipped_value_loss, gae, mean_bound_penalty  # noqa: E402
+from usv_formation.learn.ppo_losses import (  # noqa: E402
+    clipped_surrogate, clipped_value_loss, gae, masked_imitation_loss, mean_bound_penalty)
 
 
 def small_cfg(**kw) -> MAPPOConfig:
@@ -319,6 +320,8 @@ def test_cli_refuses_bad_training_and_evaluation_input(capsys):
     assert "park_at_goal needs park_error > 0" in capsys.readouterr().err
     assert main(["train", "followers", "--steps", "10", "--mean-bound", "-1"]) == 2
     assert "mean_bound_coef must be a finite number >= 0" in capsys.readouterr().err
+    assert main(["train", "followers", "--steps", "10", "--restart-teacher", "-1"]) == 2
+    assert "restart_coef must be a finite number >= 0" in capsys.readouterr().err
 
 
 def test_a_still_leader_runs_across_a_thing_closing_on_it():
@@ -431,6 +434,76 @@ def test_mean_bound_penalty_hand_values_and_its_pull():
     p.backward()
     # d/dmu of (|mu| - 1)^2 / 4 = 2 (|mu| - 1) sign(mu) / 4: zero inside, pointing outwards outside
     np.testing.assert_allclose(mu.grad.numpy(), [0.0, -0.25, 0.5, 0.0], atol=1e-7)
+
+
+def test_masked_imitation_loss_hand_values_and_nothing_where_nothing_is_marked():
+    """The mean over the marked samples of ||mu - label||^2; the unmarked ones get no gradient."""
+    mu = torch.tensor([[0.0, -1.2], [0.5, 0.5], [1.0, 0.0]], requires_grad=True)
+    label = torch.tensor([[0.0, 0.5], [0.0, 0.0], [0.0, 0.0]])
+    mask = torch.tensor([1.0, 0.0, 1.0])
+    loss = masked_imitation_loss(mu, label, mask)
+    assert loss.item() == pytest.approx((1.7**2 + 1.0**2) / 2)
+    loss.backward()
+    np.testing.assert_allclose(mu.grad.numpy(), [[0.0, -1.7], [0.0, 0.0], [1.0, 0.0]], atol=1e-6)
+    none = masked_imitation_loss(mu, label, torch.zeros(3))
+    assert none.item() == 0.0
+
+
+def test_restart_teacher_labels_only_followers_stopped_out_of_place_behind_a_stopped_leader():
+    """The stuck states: leader stopped, follower below 0.3 m/s and beyond d_e^2 of its place. There
+    the MPC's nominal law commands a move (speed above the box's stop, -1 in the unit box)."""
+    from usv_formation.core import formation as fm
+    from usv_formation.core.tasks import FormationTask
+    from usv_formation.learn.imitation import RestartTeacher
+
+    over = {"n_dynamic_obstacles": 1, "formation": {"layout": "ring", "n_followers": 3, "spacing": 20.0}}
+    task = FormationTask("random_arena", 1, seed=3, overrides=over, auto_reset=False)
+    task.reset()
+    teacher = RestartTeacher(task.world, max_error=task.rp.max_error, rudder_limit=task.rudder_limit,
+                             speed_limit=task.speed_limit)
+
+    def place(offset_m, surge, leader_surge=0.0):
+        w = task.world
+        sc = w.scenario
+        eta = w.vessels.eta.copy()
+        eta[0, 0] = (0.0, 0.0, 0.3)
+        places = fm.expected_positions(eta[0, 0, :2], eta[0, 0, 2], sc.offsets_d, sc.offsets_theta)
+        eta[0, 1:, :2] = places + np.array([offset_m, 0.0])
+        eta[0, 1:, 2] = 0.3
+        nu = np.zeros_like(eta)
+        nu[0, 1:, 0] = surge
+        nu[0, 0, 0] = leader_surge
+        w.vessels.reset(eta, nu)
+        w.sense(None)
+        return teacher.labels(w)
+
+    stuck, label = place(4.0, 0.0)
+    assert stuck.shape == (1, 3) and stuck.all()
+    assert label.shape == (1, 3, 2) and (label[..., 1] > -1.0).all()  # a move, not the stop
+    assert np.isfinite(label).all() and (np.abs(label) <= 1.0).all()
+    # the law is the MPC's own nominal modification: its first command in the MPC's plan
+    from usv_formation.core.senses import follower_senses
+
+    senses = follower_senses(task.world)
+    cmd, _ = teacher.law.nominal_command(senses)
+    first = teacher.law.plan(senses)["first"][:, teacher.law.nominal]
+    np.testing.assert_allclose(cmd.reshape(-1, 2), first, atol=1e-12)
+    assert not place(1.5, 0.0)[0].any()  # within d_e^2 = 2 m: formed, not stuck
+    assert not place(4.0, 1.0)[0].any()  # under way: not stuck
+    assert not place(4.0, 0.0, leader_surge=2.0)[0].any()  # the leader under way: its place moves
+
+
+def test_restart_coef_adds_its_loss_in_training_and_is_checked():
+    tr = MAPPOTrainer(small_cfg(restart_coef=1.0))
+    buf = tr.collect()
+    assert buf["stuck"].shape == buf["rew"].shape and buf["label"].shape == buf["act"].shape
+    stats = tr.update(buf)
+    assert 0.0 <= stats["stuck_fraction"] <= 1.0 and math.isfinite(stats["restart_loss"])
+    plain = MAPPOTrainer(small_cfg())
+    assert "restart_loss" not in plain.update(plain.collect())
+    for bad in (-1.0, math.nan):
+        with pytest.raises(ValueError, match="restart_coef must be a finite number >= 0"):
+            small_cfg(restart_coef=bad).validate()
 
 
 def test_reset_log_std_replaces_the_init_models_std_and_mean_bound_is_checked():

@@ -34,6 +34,42 @@ from ..policies.base import FollowerContext
 TEACHERS = ("forca", "mpc")
 
 
+class RestartTeacher:
+    """Labels for the states where a follower stands still out of its place while the leader is stopped.
+
+    A follower that stops beside or behind a fixed place has no way back but a loop (the hull
+    cannot go astern and turns on a ~20 m circle), and the learned followers do not find it: their
+    speed mean sits below the action box there, so every sample is the same clipped stop and PPO
+    has nothing to compare (docs/followers.md, "Where the stopped followers are, and why they
+    stay"). This teacher is the model-predictive follower's nominal law
+    (:meth:`usv_formation.policies.mpc.MPCFollowerPolicy.nominal_command`: turn to the place, or
+    run on at ``clear_speed`` while it lies inside the turning circle, then turn), which makes that
+    loop. It labels only the *stuck* states: the leader slower than the law's ``moving_speed``
+    (its place fixed), the follower slower than ``stuck_speed`` m/s and farther than
+    ``max_error`` (d_e^2) from its place. It reads the same senses as the MPC (own and leader
+    odometry, the offsets), nothing a ``follower_node`` lacks; MAPPO adds
+    ``restart_coef`` x :func:`~usv_formation.learn.ppo_losses.masked_imitation_loss` on these
+    labels to the actor's loss (ours, not the paper's)."""
+
+    def __init__(self, world, stuck_speed: float = 0.3, max_error: float = 2.0,
+                 rudder_limit: float | None = None, speed_limit: float | None = None):
+        from ..policies.mpc import MPCFollowerPolicy
+
+        self.law = MPCFollowerPolicy(FollowerContext.from_world(world), world.n_envs)
+        self.moving_speed = float(self.law.pk.moving_speed)
+        self.stuck_speed, self.max_error = float(stuck_speed), float(max_error)
+        self.rudder_limit, self.speed_limit = rudder_limit, speed_limit
+
+    def labels(self, world) -> tuple[np.ndarray, np.ndarray]:
+        """``(stuck, label)``: (E, F) bool, and the law's command in the unit action box (E, F, 2)."""
+        s = follower_senses(world)
+        cmd, dist = self.law.nominal_command(s)
+        lead_speed = np.hypot(s.leader_nu[:, 0], s.leader_nu[:, 1])
+        own_speed = np.hypot(s.nu[..., 0], s.nu[..., 1])
+        stuck = (lead_speed[:, None] < self.moving_speed) & (own_speed < self.stuck_speed) & (dist > self.max_error)
+        return stuck, command_to_unit(cmd, self.rudder_limit, self.speed_limit).astype(np.float32)
+
+
 def command_to_unit(cmd: np.ndarray, rudder_limit: float, speed_limit: float) -> np.ndarray:
     """Inverse of ``unit_to_command``: [rudder rad, speed m/s] -> [-1, 1]^2."""
     cmd = np.asarray(cmd, dtype=float)

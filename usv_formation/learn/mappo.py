@@ -30,7 +30,7 @@ from ..core.rewards import load_reward_params
 from ..core.observations import follower_feature_size
 from ..core.tasks import FormationTask
 from ..policies.networks import GaussianGRUActor, make_critic
-from .ppo_losses import clipped_surrogate, clipped_value_loss, gae, mean_bound_penalty
+from .ppo_losses import clipped_surrogate, clipped_value_loss, gae, masked_imitation_loss, mean_bound_penalty
 from .training import (PPOConfig, load_training_state, recent_episodes, save_training_state, sequence_chunks,
                        train_loop)
 
@@ -77,6 +77,10 @@ class MAPPOConfig(PPOConfig):
     # with --init: the actor's log standard deviation is set to this instead of the model's (None:
     # the model's); a finished model's std (0.1 in the unit box) explores too little to leave a habit
     reset_log_std: float | None = None
+    # ours (0: off, the paper's loss): weight of an imitation loss toward learn.imitation.RestartTeacher's
+    # labels (the MPC's nominal law) on the states where a follower stands still out of its place
+    # while the leader is stopped; the loss is the mean over those states only
+    restart_coef: float = 0.0
 
     def validate(self) -> None:
         super().validate()
@@ -95,6 +99,8 @@ class MAPPOConfig(PPOConfig):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if not (math.isfinite(self.mean_bound_coef) and self.mean_bound_coef >= 0.0):
             raise ValueError(f"mean_bound_coef must be a finite number >= 0, got {self.mean_bound_coef!r}")
+        if not (math.isfinite(self.restart_coef) and self.restart_coef >= 0.0):
+            raise ValueError(f"restart_coef must be a finite number >= 0, got {self.restart_coef!r}")
         if self.reset_log_std is not None and not (math.isfinite(self.reset_log_std) and -5.0 <= self.reset_log_std <= 1.0):
             raise ValueError(f"reset_log_std must be a number in [-5, 1] (a standard deviation of 0.007-2.7 in the "
                              f"unit action box), got {self.reset_log_std!r}")
@@ -184,6 +190,12 @@ class MAPPOTrainer:
         self.pretrain_losses: list[float] = []
         self.opt = torch.optim.Adam([{"params": self.model.actor.parameters(), "lr": cfg.actor_lr},
                                      {"params": self.model.critic.parameters(), "lr": cfg.critic_lr}], eps=1e-5)
+        self.restart_teacher = None
+        if cfg.restart_coef > 0:
+            from .imitation import RestartTeacher
+
+            self.restart_teacher = RestartTeacher(self.task.world, max_error=self.task.rp.max_error,
+                                                  rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit)
         self.obs = torch.as_tensor(self.task.reset())
         self.h = self.model.actor.initial_state(cfg.n_envs * self.N)
         self.start = torch.ones(cfg.n_envs)
@@ -233,9 +245,15 @@ class MAPPOTrainer:
         buf = {"obs": torch.zeros(T, E, N, self.n_obs), "act": torch.zeros(T, E, N, 2), "logp": torch.zeros(T, E, N),
                "val": torch.zeros(T, E, N), "rew": torch.zeros(T, E, N), "done": torch.zeros(T, E),
                "start": torch.zeros(T, E), "h": torch.zeros(T, E, N, H)}
+        teacher = self.restart_teacher
+        if teacher is not None:
+            buf["stuck"], buf["label"] = torch.zeros(T, E, N), torch.zeros(T, E, N, 2)
         for t in range(T):
             buf["h"][t] = self.h.view(E, N, H)
             buf["start"][t] = self.start
+            if teacher is not None:  # the world is in the state self.obs observes
+                stuck, label = teacher.labels(self.task.world)
+                buf["stuck"][t], buf["label"][t] = torch.as_tensor(stuck, dtype=torch.float32), torch.as_tensor(label)
             dist, self.h = self.model.actor.step(self.obs.view(E * N, -1), self.h, self.start.repeat_interleave(N))
             act = dist.sample()
             val = self.model.critic(self.obs)
@@ -269,7 +287,7 @@ class MAPPOTrainer:
 
         data = {k: sequence_chunks(v, L) for k, v in buf.items()}
         n_seq = n_chunk * E
-        stats = []
+        stats, restarts = [], []
         for _ in range(cfg.epochs):
             perm = torch.randperm(n_seq)
             for mb in perm.chunk(cfg.minibatches):
@@ -292,6 +310,11 @@ class MAPPOTrainer:
                 loss = policy_loss + value_loss - cfg.entropy_coef * ent.mean()
                 if cfg.mean_bound_coef:
                     loss = loss + cfg.mean_bound_coef * mean_bound_penalty(torch.stack(mus))
+                if cfg.restart_coef:
+                    restart = masked_imitation_loss(torch.stack(mus).view(L, B, N, 2), data["label"][:, mb],
+                                                    data["stuck"][:, mb])
+                    loss = loss + cfg.restart_coef * restart
+                    restarts.append(restart.item())
                 self.opt.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
@@ -299,7 +322,11 @@ class MAPPOTrainer:
                 stats.append((policy_loss.item(), value_loss.item(), ent.mean().item(),
                               ((ratio - 1).abs() > cfg.clip).float().mean().item()))
         pl, vl, en, cf = np.mean(stats, axis=0)
-        return {"policy_loss": pl, "value_loss": vl, "entropy": en, "clip_fraction": cf}
+        out = {"policy_loss": pl, "value_loss": vl, "entropy": en, "clip_fraction": cf}
+        if restarts:  # how often a follower stood stuck, and how far the actor is from the law there
+            out["restart_loss"] = float(np.mean(restarts))
+            out["stuck_fraction"] = float(buf["stuck"].mean())
+        return out
 
     # ------------------------------------------------------------------ loop
     def recent(self, n: int = 200) -> dict:

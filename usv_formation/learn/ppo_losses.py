@@ -7,6 +7,8 @@ as functions that tests can check by hand.
 - ``clipped_value_loss``: eq. 13, E[max((V - y)^2, (clip(V, V_old - eps, V_old + eps) - y)^2)].
 - ``mean_bound_penalty`` (ours, not the paper's): E[max(|mu| - 1, 0)^2] over the Gaussian's mean in
   the normalised action box [-1, 1].
+- ``masked_imitation_loss`` (ours): the mean over the marked samples of ||mu - label||^2, 0 where
+  none is marked.
 """
 
 from __future__ import annotations
@@ -33,6 +35,13 @@ def mean_bound_penalty(mu: torch.Tensor, bound: float = 1.0) -> torch.Tensor:
     at a timeout, 18 of 19 of them below -1, so almost no sample ever moved the hull
     (docs/followers.md, "Where the stopped followers are, and why they stay")."""
     return torch.relu(mu.abs() - bound).pow(2).mean()
+
+
+def masked_imitation_loss(mu: torch.Tensor, label: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Sum over the marked samples of ||mu - label||^2 (the last axis), over their number; 0 (with a
+    gradient of 0) where ``mask`` marks none. ``mu``, ``label`` (..., A); ``mask`` (...) of 0 / 1."""
+    sq = (mu - label).pow(2).sum(-1)
+    return (sq * mask).sum() / mask.sum().clamp(min=1.0)
 
 
 def gae(rew: torch.Tensor, val: torch.Tensor, done: torch.Tensor, last_val: torch.Tensor, gamma: float,

@@ -124,6 +124,21 @@ class MPCFollowerPolicy(FollowerPolicy):
         v = np.where(nominal, v, np.maximum(v, self.evade_speed))
         return rudder, np.clip(v * mods[..., 1], 0.0, self.steering.max_speed)
 
+    def nominal_command(self, senses: FollowerSenses) -> tuple[np.ndarray, np.ndarray]:
+        """The nominal law alone, no prediction: its command (E, F, 2) [rudder rad, speed m/s] and
+        each follower's distance to its expected position (E, F) m. Cheap (no horizon, no
+        tracker); what the MPC does wherever nothing is predicted to come close."""
+        s = senses
+        E, F = s.shape
+        c = self.ctx
+        chi, expected, lead_v = place_from_leader(s.leader_eta, s.leader_nu, c.offsets_d, c.offsets_theta,
+                                                  c.fp.min_course_speed)
+        mods = np.broadcast_to(self.mods[self.nominal], (E, F, 2))
+        rud, spd = self._command(s.eta, s.nu, expected, np.repeat(chi[:, None], F, axis=1),
+                                 np.repeat(lead_v[:, None], F, axis=1), mods)
+        rel = expected - s.eta[..., :2]
+        return np.stack([rud, spd], axis=-1), np.hypot(rel[..., 0], rel[..., 1])
+
     def plan(self, senses: FollowerSenses) -> dict:
         """Every modification's cost parts and first command for ``senses`` (tests look inside)."""
         s = senses
