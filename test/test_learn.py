@@ -488,6 +488,14 @@ def test_restart_teacher_labels_only_followers_stopped_out_of_place_behind_a_sto
     cmd, _ = teacher.law.nominal_command(senses)
     first = teacher.law.plan(senses)["first"][:, teacher.law.nominal]
     np.testing.assert_allclose(cmd.reshape(-1, 2), first, atol=1e-12)
+    # the MPC's whole plan as the label (fellows at their shared states, the scan's discs at rest)
+    planned = RestartTeacher(task.world, max_error=task.rp.max_error, rudder_limit=task.rudder_limit,
+                             speed_limit=task.speed_limit, label="mpc")
+    stuck_p, label_p = planned.labels(task.world)
+    np.testing.assert_array_equal(stuck_p, stuck)
+    assert np.isfinite(label_p).all() and (np.abs(label_p) <= 1.0).all() and (label_p[..., 1] > -1.0).all()
+    with pytest.raises(ValueError, match="parameter 'label' must be one of"):
+        RestartTeacher(task.world, label="forca")
     assert not place(1.5, 0.0)[0].any()  # within d_e^2 = 2 m: formed, not stuck
     assert not place(4.0, 1.0)[0].any()  # under way: not stuck
     assert not place(4.0, 0.0, leader_surge=2.0)[0].any()  # the leader under way: its place moves
@@ -504,6 +512,8 @@ def test_restart_coef_adds_its_loss_in_training_and_is_checked():
     for bad in (-1.0, math.nan):
         with pytest.raises(ValueError, match="restart_coef must be a finite number >= 0"):
             small_cfg(restart_coef=bad).validate()
+    with pytest.raises(ValueError, match="restart_label must be 'law' or 'mpc'"):
+        small_cfg(restart_coef=1.0, restart_label="forca").validate()
 
 
 def test_reset_log_std_replaces_the_init_models_std_and_mean_bound_is_checked():

@@ -186,7 +186,7 @@ def _cmd_train(args) -> int:
                           success_hold_s=args.success_hold, park_error=args.park_error,
                           park_speed=args.park_speed, park_at_goal=args.park_at_goal,
                           mean_bound_coef=args.mean_bound, reset_log_std=args.reset_log_std,
-                          restart_coef=args.restart_teacher)
+                          restart_coef=args.restart_teacher, restart_label=args.restart_label)
         if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
             cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
         trainer = MAPPOTrainer(cfg)
@@ -501,6 +501,9 @@ def main(argv=None) -> int:
     t.add_argument("--restart-teacher", type=float, default=0.0, metavar="W",
                    help="followers: weight of an imitation loss toward the MPC's nominal law on the states where a "
                         "follower stands still out of its place while the leader is stopped (ours; 0: off)")
+    t.add_argument("--restart-label", choices=["law", "mpc"], default="law",
+                   help="followers: with --restart-teacher, label with the MPC's nominal law alone (law) or its "
+                        "plan against the fellows' shared states and the present scan (mpc)")
     t.add_argument("--park-at-goal", action="store_true",
                    help="followers: the random arena's episodes too succeed only on the park (--park-error, "
                         "--park-speed) once the leader is at its goal (ours; training only, evaluation counts d_e^2)")

@@ -24,6 +24,8 @@ of ``seq_len`` steps).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
@@ -41,32 +43,57 @@ class RestartTeacher:
     cannot go astern and turns on a ~20 m circle), and the learned followers do not find it: their
     speed mean sits below the action box there, so every sample is the same clipped stop and PPO
     has nothing to compare (docs/followers.md, "Where the stopped followers are, and why they
-    stay"). This teacher is the model-predictive follower's nominal law
-    (:meth:`usv_formation.policies.mpc.MPCFollowerPolicy.nominal_command`: turn to the place, or
-    run on at ``clear_speed`` while it lies inside the turning circle, then turn), which makes that
-    loop. It labels only the *stuck* states: the leader slower than the law's ``moving_speed``
-    (its place fixed), the follower slower than ``stuck_speed`` m/s and farther than
-    ``max_error`` (d_e^2) from its place. It reads the same senses as the MPC (own and leader
-    odometry, the offsets), nothing a ``follower_node`` lacks; MAPPO adds
-    ``restart_coef`` x :func:`~usv_formation.learn.ppo_losses.masked_imitation_loss` on these
-    labels to the actor's loss (ours, not the paper's)."""
+    stay"). The labels come from the model-predictive follower
+    (:class:`usv_formation.policies.mpc.MPCFollowerPolicy`), on the *stuck* states only: the
+    leader slower than the MPC law's ``moving_speed`` (its place fixed), the follower slower than
+    ``stuck_speed`` m/s and farther than ``max_error`` (d_e^2) from its place.
+
+    - ``label="law"``: its nominal law alone
+      (:meth:`~usv_formation.policies.mpc.MPCFollowerPolicy.nominal_command`: turn to the place,
+      or run on at ``clear_speed`` while it lies inside the turning circle, then turn), which
+      makes that loop and sees nothing in its way.
+    - ``label="mpc"``: its whole plan, with the fellows at their shared states (and its give-way
+      rule) and the obstacles as the discs of the present scan, at rest: a planner fresh at each
+      call, for the environments with a stuck follower only, because its scan tracker needs every
+      scan of an episode and costs a Python loop per vessel (too slow to run beside training).
+
+    It reads the same senses as the MPC (own and leader odometry, the fellows' shared states, the
+    own scan, the offsets), nothing a ``follower_node`` lacks; MAPPO adds ``restart_coef`` x
+    :func:`~usv_formation.learn.ppo_losses.masked_imitation_loss` on these labels to the actor's
+    loss (ours, not the paper's)."""
+
+    LABELS = ("law", "mpc")
 
     def __init__(self, world, stuck_speed: float = 0.3, max_error: float = 2.0,
-                 rudder_limit: float | None = None, speed_limit: float | None = None):
+                 rudder_limit: float | None = None, speed_limit: float | None = None, label: str = "law"):
         from ..policies.mpc import MPCFollowerPolicy
 
-        self.law = MPCFollowerPolicy(FollowerContext.from_world(world), world.n_envs)
+        if label not in self.LABELS:
+            raise ValueError(f"parameter 'label' must be one of {list(self.LABELS)}, got {label!r}")
+        self.label = label
+        self.ctx = FollowerContext.from_world(world)
+        self.law = MPCFollowerPolicy(self.ctx, world.n_envs)
         self.moving_speed = float(self.law.pk.moving_speed)
         self.stuck_speed, self.max_error = float(stuck_speed), float(max_error)
         self.rudder_limit, self.speed_limit = rudder_limit, speed_limit
 
     def labels(self, world) -> tuple[np.ndarray, np.ndarray]:
-        """``(stuck, label)``: (E, F) bool, and the law's command in the unit action box (E, F, 2)."""
+        """``(stuck, label)``: (E, F) bool, and the teacher's command in the unit action box (E, F, 2)
+        (meaningful where ``stuck``)."""
+        from ..policies.mpc import MPCFollowerPolicy
+
         s = follower_senses(world)
         cmd, dist = self.law.nominal_command(s)
         lead_speed = np.hypot(s.leader_nu[:, 0], s.leader_nu[:, 1])
         own_speed = np.hypot(s.nu[..., 0], s.nu[..., 1])
         stuck = (lead_speed[:, None] < self.moving_speed) & (own_speed < self.stuck_speed) & (dist > self.max_error)
+        rows = np.flatnonzero(stuck.any(axis=1))
+        if self.label == "mpc" and rows.size:
+            sub = replace(s, t=s.t[rows], eta=s.eta[rows], nu=s.nu[rows], rudder=s.rudder[rows], ranges=s.ranges[rows],
+                          leader_eta=s.leader_eta[rows], leader_nu=s.leader_nu[rows],
+                          fellow_eta=s.fellow_eta[rows], fellow_nu=s.fellow_nu[rows])
+            cmd = cmd.copy()
+            cmd[rows] = MPCFollowerPolicy(self.ctx, rows.size).act(sub)
         return stuck, command_to_unit(cmd, self.rudder_limit, self.speed_limit).astype(np.float32)
 
 

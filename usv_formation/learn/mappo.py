@@ -81,6 +81,7 @@ class MAPPOConfig(PPOConfig):
     # labels (the MPC's nominal law) on the states where a follower stands still out of its place
     # while the leader is stopped; the loss is the mean over those states only
     restart_coef: float = 0.0
+    restart_label: str = "law"  # RestartTeacher's labels: "law" (the MPC's nominal law) or "mpc" (its plan)
 
     def validate(self) -> None:
         super().validate()
@@ -101,6 +102,8 @@ class MAPPOConfig(PPOConfig):
             raise ValueError(f"mean_bound_coef must be a finite number >= 0, got {self.mean_bound_coef!r}")
         if not (math.isfinite(self.restart_coef) and self.restart_coef >= 0.0):
             raise ValueError(f"restart_coef must be a finite number >= 0, got {self.restart_coef!r}")
+        if self.restart_label not in ("law", "mpc"):
+            raise ValueError(f"restart_label must be 'law' or 'mpc', got {self.restart_label!r}")
         if self.reset_log_std is not None and not (math.isfinite(self.reset_log_std) and -5.0 <= self.reset_log_std <= 1.0):
             raise ValueError(f"reset_log_std must be a number in [-5, 1] (a standard deviation of 0.007-2.7 in the "
                              f"unit action box), got {self.reset_log_std!r}")
@@ -195,7 +198,8 @@ class MAPPOTrainer:
             from .imitation import RestartTeacher
 
             self.restart_teacher = RestartTeacher(self.task.world, max_error=self.task.rp.max_error,
-                                                  rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit)
+                                                  rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit,
+                                                  label=cfg.restart_label)
         self.obs = torch.as_tensor(self.task.reset())
         self.h = self.model.actor.initial_state(cfg.n_envs * self.N)
         self.start = torch.ones(cfg.n_envs)
