@@ -462,7 +462,7 @@ def test_restart_teacher_labels_only_followers_stopped_out_of_place_behind_a_sto
     teacher = RestartTeacher(task.world, max_error=task.rp.max_error, rudder_limit=task.rudder_limit,
                              speed_limit=task.speed_limit)
 
-    def place(offset_m, surge, leader_surge=0.0):
+    def place(offset_m, surge, leader_surge=0.0, by=teacher, new_episode=None):
         w = task.world
         sc = w.scenario
         eta = w.vessels.eta.copy()
@@ -475,7 +475,7 @@ def test_restart_teacher_labels_only_followers_stopped_out_of_place_behind_a_sto
         nu[0, 0, 0] = leader_surge
         w.vessels.reset(eta, nu)
         w.sense(None)
-        return teacher.labels(w)
+        return by.labels(w, new_episode)
 
     stuck, label = place(4.0, 0.0)
     assert stuck.shape == (1, 3) and stuck.all()
@@ -499,6 +499,17 @@ def test_restart_teacher_labels_only_followers_stopped_out_of_place_behind_a_sto
     assert not place(1.5, 0.0)[0].any()  # within d_e^2 = 2 m: formed, not stuck
     assert not place(4.0, 1.0)[0].any()  # under way: not stuck
     assert not place(4.0, 0.0, leader_surge=2.0)[0].any()  # the leader under way: its place moves
+    # until_formed: once stuck, labelled on the way back under way too, until within d_e^2 again or
+    # a new episode
+    back = RestartTeacher(task.world, max_error=task.rp.max_error, rudder_limit=task.rudder_limit,
+                          speed_limit=task.speed_limit, until_formed=True)
+    assert not place(4.0, 1.0, by=back)[0].any()  # under way, never stuck: not on a way back
+    assert place(4.0, 0.0, by=back)[0].all()
+    assert place(4.0, 1.0, by=back)[0].all()  # now under way, still on its way back
+    assert not place(4.0, 1.0, by=back, new_episode=np.array([True]))[0].any()
+    place(4.0, 0.0, by=back)
+    assert not place(1.5, 1.0, by=back)[0].any()  # back within d_e^2: done
+    assert not place(4.0, 1.0, by=back)[0].any()
 
 
 def test_restart_coef_adds_its_loss_in_training_and_is_checked():

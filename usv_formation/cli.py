@@ -186,7 +186,8 @@ def _cmd_train(args) -> int:
                           success_hold_s=args.success_hold, park_error=args.park_error,
                           park_speed=args.park_speed, park_at_goal=args.park_at_goal,
                           mean_bound_coef=args.mean_bound, reset_log_std=args.reset_log_std,
-                          restart_coef=args.restart_teacher, restart_label=args.restart_label)
+                          restart_coef=args.restart_teacher, restart_label=args.restart_label,
+                          restart_until_formed=args.restart_until_formed)
         if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
             cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
         trainer = MAPPOTrainer(cfg)
@@ -504,6 +505,9 @@ def main(argv=None) -> int:
     t.add_argument("--restart-label", choices=["law", "mpc"], default="law",
                    help="followers: with --restart-teacher, label with the MPC's nominal law alone (law) or its "
                         "plan against the fellows' shared states and the present scan (mpc)")
+    t.add_argument("--restart-until-formed", action="store_true",
+                   help="followers: with --restart-teacher, label a follower once stuck on its whole way back "
+                        "(until within d_e^2, the leader moving on or the episode's end), not at the stop only")
     t.add_argument("--park-at-goal", action="store_true",
                    help="followers: the random arena's episodes too succeed only on the park (--park-error, "
                         "--park-speed) once the leader is at its goal (ours; training only, evaluation counts d_e^2)")

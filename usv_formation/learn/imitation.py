@@ -57,6 +57,10 @@ class RestartTeacher:
       call, for the environments with a stuck follower only, because its scan tracker needs every
       scan of an episode and costs a Python loop per vessel (too slow to run beside training).
 
+    With ``until_formed``, a follower once stuck stays labelled on the whole way back (until it is
+    within ``max_error`` again, the leader moves on, or the episode ends): the stop alone says only
+    *go*, and the loop that follows is where a restarted follower meets its parked fellows.
+
     It reads the same senses as the MPC (own and leader odometry, the fellows' shared states, the
     own scan, the offsets), nothing a ``follower_node`` lacks; MAPPO adds ``restart_coef`` x
     :func:`~usv_formation.learn.ppo_losses.masked_imitation_loss` on these labels to the actor's
@@ -65,7 +69,8 @@ class RestartTeacher:
     LABELS = ("law", "mpc")
 
     def __init__(self, world, stuck_speed: float = 0.3, max_error: float = 2.0,
-                 rudder_limit: float | None = None, speed_limit: float | None = None, label: str = "law"):
+                 rudder_limit: float | None = None, speed_limit: float | None = None, label: str = "law",
+                 until_formed: bool = False):
         from ..policies.mpc import MPCFollowerPolicy
 
         if label not in self.LABELS:
@@ -76,17 +81,26 @@ class RestartTeacher:
         self.moving_speed = float(self.law.pk.moving_speed)
         self.stuck_speed, self.max_error = float(stuck_speed), float(max_error)
         self.rudder_limit, self.speed_limit = rudder_limit, speed_limit
+        self.until_formed = bool(until_formed)
+        self.active = np.zeros((world.n_envs, self.ctx.n_followers), dtype=bool)  # on the way back (until_formed)
 
-    def labels(self, world) -> tuple[np.ndarray, np.ndarray]:
+    def labels(self, world, new_episode: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(stuck, label)``: (E, F) bool, and the teacher's command in the unit action box (E, F, 2)
-        (meaningful where ``stuck``)."""
+        (meaningful where ``stuck``). ``new_episode`` (E,) bool: the environments whose episode
+        has just begun (with ``until_formed``, their followers are no longer on a way back)."""
         from ..policies.mpc import MPCFollowerPolicy
 
         s = follower_senses(world)
         cmd, dist = self.law.nominal_command(s)
         lead_speed = np.hypot(s.leader_nu[:, 0], s.leader_nu[:, 1])
         own_speed = np.hypot(s.nu[..., 0], s.nu[..., 1])
-        stuck = (lead_speed[:, None] < self.moving_speed) & (own_speed < self.stuck_speed) & (dist > self.max_error)
+        held = (lead_speed[:, None] < self.moving_speed) & (dist > self.max_error)
+        stuck = held & (own_speed < self.stuck_speed)
+        if self.until_formed:
+            if new_episode is not None:
+                self.active[np.asarray(new_episode, dtype=bool)] = False
+            self.active = (self.active | stuck) & held
+            stuck = self.active.copy()
         rows = np.flatnonzero(stuck.any(axis=1))
         if self.label == "mpc" and rows.size:
             sub = replace(s, t=s.t[rows], eta=s.eta[rows], nu=s.nu[rows], rudder=s.rudder[rows], ranges=s.ranges[rows],

@@ -82,6 +82,7 @@ class MAPPOConfig(PPOConfig):
     # while the leader is stopped; the loss is the mean over those states only
     restart_coef: float = 0.0
     restart_label: str = "law"  # RestartTeacher's labels: "law" (the MPC's nominal law) or "mpc" (its plan)
+    restart_until_formed: bool = False  # RestartTeacher's until_formed: label the whole way back, not the stop only
 
     def validate(self) -> None:
         super().validate()
@@ -199,7 +200,7 @@ class MAPPOTrainer:
 
             self.restart_teacher = RestartTeacher(self.task.world, max_error=self.task.rp.max_error,
                                                   rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit,
-                                                  label=cfg.restart_label)
+                                                  label=cfg.restart_label, until_formed=cfg.restart_until_formed)
         self.obs = torch.as_tensor(self.task.reset())
         self.h = self.model.actor.initial_state(cfg.n_envs * self.N)
         self.start = torch.ones(cfg.n_envs)
@@ -256,7 +257,7 @@ class MAPPOTrainer:
             buf["h"][t] = self.h.view(E, N, H)
             buf["start"][t] = self.start
             if teacher is not None:  # the world is in the state self.obs observes
-                stuck, label = teacher.labels(self.task.world)
+                stuck, label = teacher.labels(self.task.world, new_episode=self.start.numpy() > 0)
                 buf["stuck"][t], buf["label"][t] = torch.as_tensor(stuck, dtype=torch.float32), torch.as_tensor(label)
             dist, self.h = self.model.actor.step(self.obs.view(E * N, -1), self.h, self.start.repeat_interleave(N))
             act = dist.sample()
