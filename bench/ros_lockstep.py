@@ -19,7 +19,7 @@ the last one, timed by their DDS source timestamps (when the sim published them,
 times its own rounds). The observer keeps only the latest status (keep-last 1) and looks at it
 twice a second (``--observer sparse``, the default), so that its own Python does not load the two
 cores that the measured processes share; ``--observer every`` takes every status as it arrives
-(the way before 2026-12-24's seventh session, for comparison). Either way the sim has the
+(the way before this option, for comparison). Either way the sim has the
 observer as one reader of ``sim/status`` more than the bare sim has readers. Our
 nodes run on the EventsExecutor (``usv_formation.ros.node_common.make_executor``);
 ``--ours-executor single`` starts them with ``USV_ROS_EXECUTOR=single`` (rclpy's

@@ -523,7 +523,7 @@ def test_restart_coef_adds_its_loss_in_training_and_is_checked():
     for bad in (-1.0, math.nan):
         with pytest.raises(ValueError, match="restart_coef must be a finite number >= 0"):
             small_cfg(restart_coef=bad).validate()
-    with pytest.raises(ValueError, match="restart_label must be 'law' or 'mpc'"):
+    with pytest.raises(ValueError, match="restart_label must be one of"):
         small_cfg(restart_coef=1.0, restart_label="forca").validate()
 
 

@@ -78,8 +78,8 @@ class MAPPOConfig(PPOConfig):
     # the model's); a finished model's std (0.1 in the unit box) explores too little to leave a habit
     reset_log_std: float | None = None
     # ours (0: off, the paper's loss): weight of an imitation loss toward learn.imitation.RestartTeacher's
-    # labels (the MPC's nominal law) on the states where a follower stands still out of its place
-    # while the leader is stopped; the loss is the mean over those states only
+    # labels (the MPC's) on the states where a follower stands still out of its place while the
+    # leader is stopped; the loss is the mean over those states only
     restart_coef: float = 0.0
     restart_label: str = "law"  # RestartTeacher's labels: "law" (the MPC's nominal law) or "mpc" (its plan)
     restart_until_formed: bool = False  # RestartTeacher's until_formed: label the whole way back, not the stop only
@@ -103,8 +103,6 @@ class MAPPOConfig(PPOConfig):
             raise ValueError(f"mean_bound_coef must be a finite number >= 0, got {self.mean_bound_coef!r}")
         if not (math.isfinite(self.restart_coef) and self.restart_coef >= 0.0):
             raise ValueError(f"restart_coef must be a finite number >= 0, got {self.restart_coef!r}")
-        if self.restart_label not in ("law", "mpc"):
-            raise ValueError(f"restart_label must be 'law' or 'mpc', got {self.restart_label!r}")
         if self.reset_log_std is not None and not (math.isfinite(self.reset_log_std) and -5.0 <= self.reset_log_std <= 1.0):
             raise ValueError(f"reset_log_std must be a number in [-5, 1] (a standard deviation of 0.007-2.7 in the "
                              f"unit action box), got {self.reset_log_std!r}")
@@ -114,8 +112,10 @@ class MAPPOConfig(PPOConfig):
             raise ValueError(f"static_fraction must be in [0, 1], got {self.static_fraction!r}")
         if not (0.0 <= self.gather_fraction <= 1.0):
             raise ValueError(f"gather_fraction must be in [0, 1], got {self.gather_fraction!r}")
-        from .imitation import TEACHERS
+        from .imitation import TEACHERS, RestartTeacher
 
+        if self.restart_label not in RestartTeacher.LABELS:
+            raise ValueError(f"restart_label must be one of {list(RestartTeacher.LABELS)}, got {self.restart_label!r}")
         if self.teacher not in TEACHERS:
             raise ValueError(f"teacher must be one of {list(TEACHERS)}, got {self.teacher!r}")
         if self.pretrain_iterations < 0 or self.pretrain_steps < 1:
