@@ -452,7 +452,7 @@ def test_masked_imitation_loss_hand_values_and_nothing_where_nothing_is_marked()
 def test_restart_teacher_labels_only_followers_stopped_out_of_place_behind_a_stopped_leader():
     """The stuck states: leader stopped, follower below 0.3 m/s and beyond d_e^2 of its place. There
     the MPC's nominal law commands a move (speed above the box's stop, -1 in the unit box)."""
-    from usv_formation.core import formation as fm
+    from formation_states import followers_beside_places
     from usv_formation.core.tasks import FormationTask
     from usv_formation.learn.imitation import RestartTeacher
 
@@ -463,19 +463,8 @@ def test_restart_teacher_labels_only_followers_stopped_out_of_place_behind_a_sto
                              speed_limit=task.speed_limit)
 
     def place(offset_m, surge, leader_surge=0.0, by=teacher, new_episode=None):
-        w = task.world
-        sc = w.scenario
-        eta = w.vessels.eta.copy()
-        eta[0, 0] = (0.0, 0.0, 0.3)
-        places = fm.expected_positions(eta[0, 0, :2], eta[0, 0, 2], sc.offsets_d, sc.offsets_theta)
-        eta[0, 1:, :2] = places + np.array([offset_m, 0.0])
-        eta[0, 1:, 2] = 0.3
-        nu = np.zeros_like(eta)
-        nu[0, 1:, 0] = surge
-        nu[0, 0, 0] = leader_surge
-        w.vessels.reset(eta, nu)
-        w.sense(None)
-        return by.labels(w, new_episode)
+        followers_beside_places(task, (0.0, 0.0, 0.3), offset_m, surge, leader_surge)
+        return by.labels(task.world, new_episode)
 
     stuck, label = place(4.0, 0.0)
     assert stuck.shape == (1, 3) and stuck.all()

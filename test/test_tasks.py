@@ -13,6 +13,7 @@ from usv_formation.core.gym_env import LeaderEnv
 from usv_formation.core.pettingzoo_env import FormationParallelEnv
 from usv_formation.analysis.rollout import run_episode, summarize
 from usv_formation.core.tasks import FOLLOWER_OBS, LEADER_OBS, FormationTask, LeaderTask
+from formation_states import followers_beside_places  # test/ is on sys.path under pytest
 
 
 def test_gymnasium_check_env():
@@ -197,28 +198,10 @@ def test_a_success_hold_ends_the_episode_only_after_the_formation_stayed_formed_
         FormationTask("triangle_static", 1, success_hold_s=-1.0)
 
 
-def _followers_beside_places(task, leader_pose, offset_m: float, surge: float = 0.0):
-    """Put the leader at rest on ``leader_pose`` (x, y, psi) and every follower ``offset_m`` beside
-    its place (along +x), with the leader's heading, at ``surge`` m/s."""
-    from usv_formation.core import formation as fm
-
-    w = task.world
-    sc = w.scenario
-    eta = w.vessels.eta.copy()
-    eta[0, 0] = leader_pose
-    places = fm.expected_positions(eta[0, 0, :2], eta[0, 0, 2], sc.offsets_d, sc.offsets_theta)
-    eta[0, 1:, :2] = places + np.array([offset_m, 0.0])
-    eta[0, 1:, 2] = eta[0, 0, 2]
-    nu = np.zeros_like(eta)
-    nu[0, 1:, 0] = surge
-    w.vessels.reset(eta, nu)
-    w.sense(None)
-
-
 def _hexagon_at_rest(task, offset_m: float, surge: float = 0.0):
     """The hexagon's followers ``offset_m`` beside their places, heading north at ``surge`` m/s,
     the leader at rest on its start (which is its goal)."""
-    _followers_beside_places(task, task.world.scenario.leader_start, offset_m, surge)
+    followers_beside_places(task, task.world.scenario.leader_start, offset_m, surge)
 
 
 @pytest.mark.parametrize("offset_m, surge, park_error, succeeds", [
@@ -263,7 +246,7 @@ def _arena_home(task, offset_m: float, surge: float = 0.0):
     at ``surge`` m/s, the one obstacle moved far off: the end of a cruise."""
     w = task.world
     w.circles[0, :, :2] = w.goal[0] + 1000.0
-    _followers_beside_places(task, np.r_[w.goal[0], w.vessels.eta[0, 0, 2]], offset_m, surge)
+    followers_beside_places(task, np.r_[w.goal[0], w.vessels.eta[0, 0, 2]], offset_m, surge)
 
 
 @pytest.mark.parametrize("offset_m, surge, park_at_goal, succeeds", [

@@ -32,6 +32,7 @@ import torch
 from ..core.senses import follower_senses
 from ..core.gym_env import unit_to_command
 from ..policies.base import FollowerContext
+from ..policies.mpc import MPCFollowerPolicy
 
 TEACHERS = ("forca", "mpc")
 
@@ -71,8 +72,6 @@ class RestartTeacher:
     def __init__(self, world, stuck_speed: float = 0.3, max_error: float = 2.0,
                  rudder_limit: float | None = None, speed_limit: float | None = None, label: str = "law",
                  until_formed: bool = False):
-        from ..policies.mpc import MPCFollowerPolicy
-
         if label not in self.LABELS:
             raise ValueError(f"parameter 'label' must be one of {list(self.LABELS)}, got {label!r}")
         self.label = label
@@ -88,8 +87,6 @@ class RestartTeacher:
         """``(stuck, label)``: (E, F) bool, and the teacher's command in the unit action box (E, F, 2)
         (meaningful where ``stuck``). ``new_episode`` (E,) bool: the environments whose episode
         has just begun (with ``until_formed``, their followers are no longer on a way back)."""
-        from ..policies.mpc import MPCFollowerPolicy
-
         s = follower_senses(world)
         cmd, dist = self.law.nominal_command(s)
         lead_speed = np.hypot(s.leader_nu[:, 0], s.leader_nu[:, 1])

@@ -95,14 +95,10 @@ class MAPPOConfig(PPOConfig):
         follower_feature_size(self.features)
         if not (math.isfinite(self.success_hold_s) and self.success_hold_s >= 0.0):  # as FormationTask checks it
             raise ValueError(f"success_hold_s must be a finite number >= 0 s, got {self.success_hold_s!r}")
-        for name in ("park_error", "park_speed"):
+        for name in ("park_error", "park_speed", "mean_bound_coef", "restart_coef"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        if not (math.isfinite(self.mean_bound_coef) and self.mean_bound_coef >= 0.0):
-            raise ValueError(f"mean_bound_coef must be a finite number >= 0, got {self.mean_bound_coef!r}")
-        if not (math.isfinite(self.restart_coef) and self.restart_coef >= 0.0):
-            raise ValueError(f"restart_coef must be a finite number >= 0, got {self.restart_coef!r}")
         if self.reset_log_std is not None and not (math.isfinite(self.reset_log_std) and -5.0 <= self.reset_log_std <= 1.0):
             raise ValueError(f"reset_log_std must be a number in [-5, 1] (a standard deviation of 0.007-2.7 in the "
                              f"unit action box), got {self.reset_log_std!r}")
