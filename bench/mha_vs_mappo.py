@@ -10,6 +10,19 @@ the final training success rate, and the deterministic success rate of the final
 ``--eval-episodes`` fresh seeds. A plot of training success against steps, mean and spread
 over seeds, goes beside the JSON summary (with navigation time and average reward:
 ``usv_formation.analysis.benchmark.plot_training``, the figure of ``usv-formation benchmark``'s Fig. 8).
+
+With ``--lineage ALGO SEED PATH`` (repeated) nothing is trained: the whole six-stage lineages that
+``scripts/train_followers.sh ALGO DIR 6 --seed SEED`` left are compared instead,
+
+    .venv/bin/python bench/mha_vs_mappo.py --lineage mha_mappo 1 out/seed1_1224 --lineage mappo 1 out/mappo_seed1_1224 \
+        --lineage mha_mappo 0 usv_formation/models/mha_mappo_6_followers.pt ... --eval-seed 700000 --eval-episodes 500
+
+A directory's curve is stage 3's history (stages 1-3 are one resumed run, 0-2.4 M steps) followed
+by those of stages 4, 5 and 6 (fine-tunes that count from 0 again), laid end to end; its final
+actor is ``stage6/ALGO_6.pt``. A ``.pt`` path is a model with no curve of its whole lineage (the
+shipped models: only their last stage's history was kept), evaluated only. The training task
+changes between stages (5 obstacles in stage 1, 10 after; gatherings from stage 3), so a
+threshold is reached on the task of that stage.
 """
 
 from __future__ import annotations
@@ -25,11 +38,98 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+LINEAGE_STAGES = ("stage3", "stage4", "stage5", "stage6")  # stage 3's history holds stages 1-3 (resumed)
+LABELS = {"mha_mappo": "MHA-MAPPO", "mappo": "MAPPO"}
+WINDOW = 200  # the trainer's success rate is over its last 200 episodes (learn.training.recent_episodes)
+
+
+def full_window(history: list[dict]) -> list[dict]:
+    """The rows whose success rate is over a full window: before a run has ended ``WINDOW``
+    episodes it is that of a few (20 at the first update) and would reach a threshold by chance."""
+    return [h for h in history if h["episodes"] >= WINDOW]
+
+
 def steps_to(history: list[dict], target: float) -> int | None:
-    for row in history:
+    for row in full_window(history):
         if row["success_rate"] == row["success_rate"] and row["success_rate"] >= target:
             return int(row["steps"])
     return None
+
+
+
+
+def lineage_history(directory: Path, algo: str) -> list[dict]:
+    """The training history of a whole lineage of ``scripts/train_followers.sh``, its stages end to
+    end on one step axis (each row's ``steps`` is cumulative; ``stage`` says which stage it is from),
+    each stage's rows over a :func:`full_window` only (a fine-tune's episode count starts again)."""
+    rows: list[dict] = []
+    offset = 0
+    for stage in LINEAGE_STAGES:
+        path = directory / stage / f"{algo}_6.history.json"
+        if not path.exists():
+            raise SystemExit(f"--lineage {algo} ... {directory}: {path} is missing (is the lineage finished?)")
+        hist = json.loads(path.read_text())
+        rows += [{**h, "steps": offset + int(h["steps"]), "stage": stage} for h in full_window(hist)]
+        offset += int(hist[-1]["steps"])
+    return rows
+
+
+def compare_lineages(args) -> int:
+    """--lineage mode (module docstring): curves, steps to each threshold, and the final actors'
+    deterministic success on ``--eval-episodes`` episodes from ``--eval-seed`` at each count of
+    ``--eval-obstacles``."""
+    from usv_formation.analysis.benchmark import history_rows, plot_training
+    from usv_formation.learn.evaluate import evaluate_followers
+
+    thresholds = sorted({*args.also, args.target})
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs, rows = [], []
+    for algo, seed, path in args.lineage:
+        if algo not in LABELS:
+            raise SystemExit(f"--lineage: algorithm {algo!r} is unknown; allowed: {list(LABELS)}")
+        path = Path(path)
+        if path.suffix == ".pt":
+            model, hist = path, None
+        else:
+            model, hist = path / "stage6" / f"{algo}_6.pt", lineage_history(path, algo)
+        if not model.exists():
+            raise SystemExit(f"--lineage {algo} {seed} {path}: no model at {model}")
+        run = {"algorithm": algo, "seed": int(seed), "path": str(path), "model": str(model),
+               "steps_to": {str(x): (steps_to(hist, x) if hist else "no curve") for x in thresholds},  # None: not reached
+               "final_training_success": hist[-1]["success_rate"] if hist else None,
+               "total_steps": hist[-1]["steps"] if hist else None, "eval": {}}
+        if hist:
+            rows += history_rows("lineage", algo, LABELS[algo], int(seed), 6, hist)
+        for n_obs in args.eval_obstacles:
+            ev = evaluate_followers(algo, model=str(model), n_followers=6, obstacles=n_obs,
+                                    episodes=args.eval_episodes, seed=args.eval_seed)
+            run["eval"][str(n_obs)] = {"success": ev["success_rate"], "collision": ev["collision_rate"],
+                                       "timeout": ev["timeout_rate"]}
+        runs.append(run)
+        print(f"{LABELS[algo]:9s} seed {seed}: steps to " + ", ".join(
+            f"{float(k):.0%} {'not reached' if v is None else v}" for k, v in run["steps_to"].items())
+              + "; evaluation success " + ", ".join(f"{k} obstacles {v['success']:.3f}" for k, v in run["eval"].items()),
+              flush=True)
+        (out / "lineages.json").write_text(json.dumps({"args": vars(args), "runs": runs}, indent=2, default=float))
+    if rows:
+        plot_training(rows, out / "lineage_training.png",
+                      "6 followers, the whole lineage of scripts/train_followers.sh (stages end to end)",
+                      x="steps", target=args.target)
+    se = {}  # (algorithm, obstacles) -> mean, sd over seeds, seeds: for "beyond the seed spread"
+    for algo in LABELS:
+        rs = [r for r in runs if r["algorithm"] == algo]
+        if not rs:
+            continue
+        for n_obs in args.eval_obstacles:
+            vals = np.array([r["eval"][str(n_obs)]["success"] for r in rs])
+            se[(algo, n_obs)] = (vals.mean(), vals.std(ddof=1) if len(vals) > 1 else float("nan"), len(vals))
+        print(f"{LABELS[algo]:9s}: " + "; ".join(
+            f"{n} obstacles mean {se[(algo, n)][0]:.3f} over {se[(algo, n)][2]} seed(s)"
+            + (f" (sd {se[(algo, n)][1]:.3f})" if se[(algo, n)][2] > 1 else "")
+            for n in args.eval_obstacles))
+    print(f"wrote {out / 'lineages.json'}" + (f" and {out / 'lineage_training.png'}" if rows else ""))
+    return 0
 
 
 def main(argv=None) -> int:
@@ -44,7 +144,13 @@ def main(argv=None) -> int:
     ap.add_argument("--also", type=float, nargs="*", default=[0.25, 0.5], help="further thresholds to report")
     ap.add_argument("--eval-episodes", type=int, default=200)
     ap.add_argument("--out", default="out/mha_vs_mappo")
+    ap.add_argument("--lineage", nargs=3, action="append", metavar=("ALGO", "SEED", "PATH"),
+                    help="compare finished lineages instead of training (module docstring); repeat")
+    ap.add_argument("--eval-seed", type=int, default=700_000, help="--lineage: the first evaluation seed")
+    ap.add_argument("--eval-obstacles", type=int, nargs="+", default=[5, 10], help="--lineage: obstacle counts")
     args = ap.parse_args(argv)
+    if args.lineage:
+        return compare_lineages(args)
 
     import torch
 
