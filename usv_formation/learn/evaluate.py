@@ -143,7 +143,7 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
                        baseline_params=None, slow_speed: float = 0.5, disturbance: str | None = None,
                        policy_options: dict | None = None, gather_fraction: float = 0.0,
                        park_error: float | None = None, park_speed: float | None = None,
-                       park_at_goal: bool = False) -> dict:
+                       park_at_goal: bool = False, on_step=None) -> dict:
     """Run ``episodes`` formation episodes (episode k on seed + k) with the followers driven by
     ``policy`` ('mha_mappo' / 'mappo' with ``model``, or 'forca', 'fapf') behind the ``leader``
     ('gppo': the shipped or given G-PPO model; 'los'). Success: the leader at its goal and every
@@ -160,7 +160,10 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     its place and below park_speed m/s (:class:`usv_formation.core.tasks.FormationTask`; None: the
     scenario's, 0 off). ``bench/follower_parking.py`` measures the park with them. ``park_at_goal``
     (with ``park_error``): the random arena's episodes too end only on the park once the leader is
-    home (the training option of that name; a diagnostic here, the success of the paper is d_e^2)."""
+    home (the training option of that name; a diagnostic here, the success of the paper is d_e^2).
+    ``on_step(world, ended)``: called after every step with the mask of the episodes that ended
+    in it, before they are classified (the world still holds their last state); a diagnostic hook
+    (``bench/follower_hits.py``)."""
     from types import SimpleNamespace
 
     from ..policies import FOLLOWER_POLICIES as REGISTRY, FollowerContext
@@ -204,6 +207,8 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
         err_sum[live] += info["formation_error"][live] if np.ndim(info["formation_error"]) == 1 else info["formation_error"][live].mean(axis=-1)
         n_live[live] += 1
         new = (term | trunc) & live
+        if on_step is not None:
+            on_step(task.world, new)
         for e in np.flatnonzero(new & ~info["success"]):
             failures.append(classify_failure(task.world, int(e), seed + int(e), int(steps[e]), slow_speed,
                                              bool(task.leader_reached[e])))
