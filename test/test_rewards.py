@@ -103,3 +103,31 @@ def test_bad_reward_files(tmp_path):
     body = body.replace("{lamda_s1: 1.0}", "{safety_form: clever}")
     with pytest.raises(ParameterError, match="safety_form"):
         rw.load_reward_params(_write(tmp_path, body))
+
+
+def test_collision_course_penalty_against_hand_worked_passes():
+    """Ours (off by default): -w max_c (1 - t_c/T) clip((r_hull + r_c + m - d_c)/(r_hull + r_c + m), 0, 1)."""
+    from dataclasses import replace
+
+    assert FP.collision_course_weight == 0.0
+    p = replace(FP, collision_course_weight=4.0, collision_course_horizon=10.0, collision_course_margin=1.0)
+    hull = 2.0
+    # a circle of radius 2 dead ahead at 20 m, closing at 4 m/s: meets at t = 5 s, d = 0
+    # -> severity 1 * (1 - 5/10) = 0.5, penalty -2
+    # a circle of radius 1 at (10, 4) still while the follower runs east at 1 m/s: closest at t = 10 s
+    # (the horizon's end), d = 4, reach 4 -> severity 0
+    # a circle of radius 1 at (0, 3), still, follower still: t = 0, d = 3, reach 4 -> 0.25
+    rel_pos = np.array([[[20.0, 0.0]], [[10.0, 4.0]], [[0.0, 3.0]]])
+    rel_vel = np.array([[[-4.0, 0.0]], [[-1.0, 0.0]], [[0.0, 0.0]]])
+    radius = np.array([[2.0], [1.0], [1.0]])
+    np.testing.assert_allclose(rw.collision_course_penalty(rel_pos, rel_vel, radius, hull, p), [-2.0, 0.0, -1.0])
+    # a course that meets only beyond the horizon costs nothing; moving apart costs nothing
+    np.testing.assert_allclose(rw.collision_course_penalty([[40.0 + 4 * 10, 0.0]], [[-4.0, 0.0]], [2.0], hull, p), 0.0)
+    np.testing.assert_allclose(rw.collision_course_penalty([[20.0, 0.0]], [[4.0, 0.0]], [2.0], hull, p), 0.0)
+    # the worst circle counts, and a radius-0 slot (no circle) never does
+    both = rw.collision_course_penalty(np.concatenate([rel_pos[0], rel_pos[2]])[None],
+                                       np.concatenate([rel_vel[0], rel_vel[2]])[None], [[2.0, 1.0]], hull, p)
+    np.testing.assert_allclose(both, [-2.0])
+    np.testing.assert_allclose(rw.collision_course_penalty([[[0.0, 0.0]]], [[[0.0, 0.0]]], [[0.0]], hull, p), [0.0])
+    with pytest.raises(ParameterError, match="collision_course_horizon must be a finite number > 0 s, got 0"):
+        replace(FP, collision_course_horizon=0)

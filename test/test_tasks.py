@@ -308,3 +308,28 @@ def test_a_scenario_that_sets_park_error_ends_its_episodes_on_the_park():
         _hexagon_at_rest(task, 1.5)
         _, _, term, _, info = task.step(np.zeros((1, 6, 2)))
         assert bool(info["success"][0]) is succeeds
+
+
+def test_the_collision_course_penalty_is_off_by_default_and_added_when_on():
+    """``collision_course_weight`` (ours, 0 by default): two identical arena runs differ only by
+    the term, which is the reward function's value on the world's true states."""
+    from dataclasses import replace
+
+    from usv_formation.core.rewards import collision_course_penalty, load_reward_params
+
+    rp = load_reward_params()[1]
+    on = replace(rp, collision_course_weight=3.0)
+    tasks = [FormationTask("random_arena", 4, seed=77, auto_reset=False, reward_params=p) for p in (rp, on)]
+    ctrls = [engine_followers("forca", t.world) for t in tasks]
+    seen = 0.0
+    for _ in range(40):
+        (_, r0, *_, info0), (_, r1, *_, info1) = (t.step(c()) for t, c in zip(tasks, ctrls))
+        assert "collision_course" not in info0["reward_terms"]
+        w = tasks[1].world
+        want = collision_course_penalty(w.circles[:, None, :, :2] - w.vessels.eta[:, 1:, None, :2],
+                                        w.circle_vel[:, None] - w.obs["velocity"][:, 1:, None],
+                                        w.circles[:, None, :, 2], w.fp.vessel_radius, on)
+        np.testing.assert_allclose(info1["reward_terms"]["collision_course"], want)
+        np.testing.assert_allclose(r1 - r0, want, atol=1e-9)
+        seen = min(seen, want.min())
+    assert seen < 0.0  # the arena's crossers did put a follower on a collision course

@@ -190,6 +190,13 @@ def _cmd_train(args) -> int:
                           restart_until_formed=args.restart_until_formed)
         if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
             cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
+        for flag, value, low_ok in (("--collision-course", args.collision_course, True),
+                                    ("--collision-course-horizon", args.collision_course_horizon, False)):
+            if not (value < float("inf") and (value >= 0.0 if low_ok else value > 0.0)):
+                raise ValueError(f"argument {flag}: {value}: must be a number {'>=' if low_ok else '>'} 0")
+        if args.collision_course:  # ours, not the paper's (core.rewards.collision_course_penalty)
+            cfg.reward_overrides = {**cfg.reward_overrides, "collision_course_weight": args.collision_course,
+                                    "collision_course_horizon": args.collision_course_horizon}
         trainer = MAPPOTrainer(cfg)
         out = args.out or f"out/{args.algorithm}_{args.followers}_followers.pt"
     if args.resume:
@@ -485,6 +492,11 @@ def main(argv=None) -> int:
     t.add_argument("--entropy", type=float, default=0.0, help="followers: entropy bonus (eq. 15's alpha)")
     t.add_argument("--success-reward", type=float, default=0.0,
                    help="followers: reward paid to every follower when the formation succeeds (ours; 0: the paper's eqs. 18-23 alone)")
+    t.add_argument("--collision-course", type=float, default=0.0, metavar="W",
+                   help="followers: a penalty of up to W a step for a course that meets an obstacle circle within "
+                        "--collision-course-horizon s, from the true states (ours; 0: off; docs/followers.md)")
+    t.add_argument("--collision-course-horizon", type=float, default=10.0, metavar="S",
+                   help="followers: the horizon of --collision-course, s")
     t.add_argument("--success-hold", type=float, default=0.0,
                    help="followers: seconds the formation must stay formed before a training episode ends as a "
                         "success (0: the moment it forms, as evaluation counts it)")

@@ -35,6 +35,7 @@ and not, as a larger eq. 17 weight does, on everything within S_1.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
@@ -79,6 +80,23 @@ class FollowerRewardParams:
     # nothing pays for the joint end, and the success that ends the episode also ends the
     # in-place followers' +4 a step (docs/followers.md, "A longer horizon and a reward for the end")
     success_reward: float = 0.0
+    # ours, off (0): a penalty for being on a collision course with an obstacle circle, from the
+    # true states (a reward may use them; the actor does not see them). The followers' hits under
+    # way are crossers that had been on a collision course for 10 s while the follower held its
+    # place at 4 m/s and slowed only 4-5 s before the hit, too late (docs/followers.md, "Where
+    # the hits under way come from"); eq. 22 acts only inside S_2, this one as soon as the course
+    # leads to a hit within collision_course_horizon s
+    collision_course_weight: float = 0.0
+    collision_course_horizon: float = 10.0  # s
+    collision_course_margin: float = 1.0  # m beyond the hull radius
+
+    def __post_init__(self):
+        if not (math.isfinite(self.collision_course_horizon) and self.collision_course_horizon > 0.0):
+            raise ParameterError(f"collision_course_horizon must be a finite number > 0 s, got "
+                                 f"{self.collision_course_horizon!r}")
+        if not (math.isfinite(self.collision_course_weight) and self.collision_course_weight >= 0.0):
+            raise ParameterError(f"collision_course_weight must be a finite number >= 0, got "
+                                 f"{self.collision_course_weight!r}")
 
 
 _FORMS = ("paper", "shaped")
@@ -181,6 +199,30 @@ def collision_avoidance_reward(d_m, collided, p: FollowerRewardParams) -> np.nda
     else:
         prox = -p.lambda_c * (p.emergency_distance - d_m)
     return np.where(np.asarray(collided, dtype=bool), p.collision_reward, np.where(near, prox, 0.0))
+
+
+def collision_course_penalty(rel_pos, rel_vel, radius, hull_radius: float, p: FollowerRewardParams):
+    """Ours (off unless ``p.collision_course_weight`` > 0): ``-w * max_c (1 - t_c / T) * s_c``
+    over the circles c, with, for straight runs of both at their present velocities,
+    t_c the time of closest approach in [0, T] (T = ``collision_course_horizon``) and
+    ``s_c = clip((r_hull + r_c + margin - d_c) / (r_hull + r_c + margin), 0, 1)`` from the closest
+    centre distance d_c. A course that touches a circle's rim plus ``margin`` within T costs, the
+    more the nearer and the sooner.
+
+    ``rel_pos`` / ``rel_vel`` (..., C, 2): each circle's centre and velocity relative to the
+    follower; ``radius`` (..., C): the circles' radii (0: no circle, never costs). Returns (...)."""
+    rel_pos, rel_vel = np.asarray(rel_pos, float), np.asarray(rel_vel, float)
+    radius = np.asarray(radius, float)
+    T = float(p.collision_course_horizon)
+    vv = (rel_vel ** 2).sum(axis=-1)
+    t = np.clip(-(rel_pos * rel_vel).sum(axis=-1) / np.where(vv > 1e-12, vv, 1.0), 0.0, T)
+    t = np.where(vv > 1e-12, t, 0.0)
+    closest = rel_pos + rel_vel * t[..., None]
+    d = np.hypot(closest[..., 0], closest[..., 1])
+    reach = hull_radius + radius + p.collision_course_margin
+    severity = np.clip((reach - d) / reach, 0.0, 1.0) * (1.0 - t / T)
+    severity = np.where(radius > 0.0, severity, 0.0)
+    return -p.collision_course_weight * severity.max(axis=-1, initial=0.0)
 
 
 def follower_reward(e_f, v_new, v, d_m, collided, p: FollowerRewardParams):

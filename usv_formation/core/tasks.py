@@ -39,7 +39,8 @@ from . import formation as fm
 from .guidance import LOSLeader, wrap_angle
 from .observations import FOLLOWER_OBS, LEADER_OBS, FollowerFeatureConfig, FollowerObservation, leader_features
 from .params import check_finite_array
-from .rewards import FollowerRewardParams, LeaderRewardParams, follower_reward, leader_reward, load_reward_params
+from .rewards import (FollowerRewardParams, LeaderRewardParams, collision_course_penalty, follower_reward, leader_reward,
+                      load_reward_params)
 from .scenario import Scenario, load_scenario
 from .senses import follower_senses, leader_senses
 from .world import World
@@ -255,6 +256,12 @@ class FormationTask(_Task):
         held = self.leader_reached & formed & ~any_collision
         self.formed_steps = np.where(held, self.formed_steps + 1, 0)
         success = held & (self.formed_steps > self.success_hold_steps)
+        if self.rp.collision_course_weight:  # ours, 0 by default (core.rewards.collision_course_penalty)
+            rel_pos = w.circles[:, None, :, :2] - w.vessels.eta[:, 1:, None, :2]
+            rel_vel = w.circle_vel[:, None] - o["velocity"][:, 1:, None]
+            course = collision_course_penalty(rel_pos, rel_vel, w.circles[:, None, :, 2], w.fp.vessel_radius, self.rp)
+            reward = reward + course
+            parts["collision_course"] = course
         if self.rp.success_reward:  # ours, 0 by default (core.rewards.FollowerRewardParams)
             bonus = np.where(success, self.rp.success_reward, 0.0)[:, None]
             reward = reward + bonus
