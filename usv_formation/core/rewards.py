@@ -83,8 +83,8 @@ class FollowerRewardParams:
     # ours, off (0): a penalty for being on a collision course with an obstacle circle, from the
     # true states (a reward may use them; the actor does not see them). The followers' hits under
     # way are crossers that had been on a collision course for 10 s while the follower held its
-    # place at 4 m/s and slowed only 4-5 s before the hit, too late (docs/followers.md, "Where
-    # the hits under way come from"); eq. 22 acts only inside S_2, this one as soon as the course
+    # place at 4 m/s and slowed only 4-5 s before the hit, too late (docs/followers.md, "The hits
+    # under way: how they happen"); eq. 22 acts only inside S_2, this one as soon as the course
     # leads to a hit within collision_course_horizon s
     collision_course_weight: float = 0.0
     collision_course_horizon: float = 10.0  # s
