@@ -56,8 +56,6 @@ def steps_to(history: list[dict], target: float) -> int | None:
     return None
 
 
-
-
 def lineage_history(directory: Path, algo: str) -> list[dict]:
     """The training history of a whole lineage of ``scripts/train_followers.sh``, its stages end to
     end on one step axis (each row's ``steps`` is cumulative; ``stage`` says which stage it is from),
