@@ -4,6 +4,7 @@ their own, with discovery limited to this host, and always end them (also on fai
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import os
 import signal
 import subprocess
@@ -15,6 +16,16 @@ import pytest
 from ros_domains import module_domain
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def load_script(relpath: str):
+    """The module of a script that is not in the package (``bench/x.py``, ``scripts/x.py``),
+    loaded from its file: those folders are not packages, and a test must run what a user runs."""
+    path = REPO / relpath
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def _domain_id() -> int:

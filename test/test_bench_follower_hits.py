@@ -1,20 +1,14 @@
 """bench/follower_hits.py: the geometry of the followers' hits under way, from real formation episodes."""
 
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import pytest
-
-REPO = Path(__file__).resolve().parents[1]
+from conftest import load_script  # test/ is on sys.path under pytest
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("follower_hits", REPO / "bench" / "follower_hits.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench/follower_hits.py")
 
 
 def test_bearing_is_from_the_heading_positive_to_port():

@@ -1,19 +1,13 @@
 """bench/leader_passes.py: the leader's closest passes by side, from real formation episodes."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
-
-REPO = Path(__file__).resolve().parents[1]
+from conftest import load_script  # test/ is on sys.path under pytest
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("leader_passes", REPO / "bench" / "leader_passes.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench/leader_passes.py")
 
 
 def test_passes_nest_by_distance_and_are_written(tmp_path):

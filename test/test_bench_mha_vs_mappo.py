@@ -1,19 +1,14 @@
 """bench/mha_vs_mappo.py --lineage: whole lineages' histories laid end to end, thresholds on full windows."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
-
-REPO = Path(__file__).resolve().parents[1]
+from conftest import load_script  # test/ is on sys.path under pytest
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("mha_vs_mappo", REPO / "bench" / "mha_vs_mappo.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench/mha_vs_mappo.py")
 
 
 def _rows(steps_success_episodes):

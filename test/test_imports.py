@@ -9,7 +9,6 @@ check is also run on a case it must reject, so that a check that sees nothing fa
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import pkgutil
 import subprocess
@@ -17,18 +16,13 @@ import sys
 import textwrap
 from pathlib import Path
 
+from conftest import load_script  # test/ is on sys.path under pytest
+
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE_DIR = REPO / "usv_formation"
 
 
-def _import_graph_module():
-    spec = importlib.util.spec_from_file_location("import_graph", REPO / "scripts" / "import_graph.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-ig = _import_graph_module()
+ig = load_script("scripts/import_graph.py")
 
 
 def _modules_under(subpackage: str) -> list[str]:
