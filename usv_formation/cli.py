@@ -187,7 +187,7 @@ def _cmd_train(args) -> int:
                           park_speed=args.park_speed, park_at_goal=args.park_at_goal,
                           mean_bound_coef=args.mean_bound, reset_log_std=args.reset_log_std,
                           restart_coef=args.restart_teacher, restart_label=args.restart_label,
-                          restart_until_formed=args.restart_until_formed)
+                          restart_until_formed=args.restart_until_formed, critic_inputs=args.critic_inputs)
         if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
             cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
         for flag, value, low_ok in (("--collision-course", args.collision_course, True),
@@ -489,6 +489,9 @@ def main(argv=None) -> int:
     t.add_argument("--features", choices=["lidar_orca", "lidar_orca_motion_fellows"], default="lidar_orca",
                    help="followers: the actor's features, the 36 of lidar, place and ORCA, or those with each beam's "
                         "range rate and the two nearest fellows' shared states (70; docs/followers.md)")
+    t.add_argument("--critic-inputs", choices=["observations", "true_state"], default="observations",
+                   help="followers: what the centralised critic sees, the followers' observations, or those and the "
+                        "nearest circles' true motion (ours, training only; core/critic_state.py)")
     t.add_argument("--entropy", type=float, default=0.0, help="followers: entropy bonus (eq. 15's alpha)")
     t.add_argument("--success-reward", type=float, default=0.0,
                    help="followers: reward paid to every follower when the formation succeeds (ours; 0: the paper's eqs. 18-23 alone)")

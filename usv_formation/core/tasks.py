@@ -39,6 +39,7 @@ from . import formation as fm
 from .guidance import LOSLeader, wrap_angle
 from .observations import FOLLOWER_OBS, LEADER_OBS, FollowerFeatureConfig, FollowerObservation, leader_features
 from .params import check_finite_array
+from .critic_state import circle_features
 from .rewards import (FollowerRewardParams, LeaderRewardParams, collision_course_penalty, follower_reward, leader_reward,
                       load_reward_params)
 from .scenario import Scenario, load_scenario
@@ -155,7 +156,8 @@ class FormationTask(_Task):
                  overrides=None, reward_params: FollowerRewardParams | None = None, auto_reset: bool = True,
                  leader_controller: Callable[[World], np.ndarray] | None = None, disturbance: str | None = None,
                  observations: bool = True, features: str = "lidar_orca", success_hold_s: float = 0.0,
-                 park_error: float | None = None, park_speed: float | None = None, park_at_goal: bool = False):
+                 park_error: float | None = None, park_speed: float | None = None, park_at_goal: bool = False,
+                 critic_state: bool = False):
         sc = self._scenario(scenario, overrides)
         self.world = World(sc, n_envs, with_followers=True, seed=seed, disturbance=disturbance)
         if not (math.isfinite(success_hold_s) and success_hold_s >= 0.0):
@@ -198,7 +200,16 @@ class FormationTask(_Task):
                                                                features=features)
         self.follower_observation = FollowerObservation(self.feature_config)
         self.observations = bool(observations)
+        # training only: keep each ended episode's true-state critic features (core.critic_state)
+        # in info["final_critic_state"], for the bootstrap of an episode cut by the time limit
+        self.keep_critic_state = bool(critic_state)
         self._update_reached()
+
+    def critic_state(self) -> np.ndarray:
+        """(E, F, 32) true-state circle features for a centralised critic (:mod:`usv_formation.core.critic_state`);
+        never an input of a policy."""
+        w = self.world
+        return circle_features(w.vessels.eta[:, 1:], w.obs["velocity"][:, 1:], w.circles, w.circle_vel)
 
     def _update_reached(self):
         w = self.world
@@ -279,5 +290,7 @@ class FormationTask(_Task):
         if self.auto_reset and done.any():
             if obs is not None:
                 info["final_observation"] = obs.copy()
+            if self.keep_critic_state:
+                info["final_critic_state"] = self.critic_state()
             obs = self.reset(env_mask=done)
         return obs, reward, terminated, truncated, info

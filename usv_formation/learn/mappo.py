@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..core.critic_state import critic_state_size
 from ..core.gym_env import unit_to_command
 from ..core.rewards import load_reward_params
 from ..core.observations import follower_feature_size
@@ -55,6 +56,9 @@ class MAPPOConfig(PPOConfig):
     pretrain_steps: int = 128  # environment steps per DAgger iteration
     init_log_std: float = -1.0  # exploration noise of the actor at the start of MAPPO
     features: str = "lidar_orca"  # the actor's feature set (core.observations.FOLLOWER_FEATURE_SETS)
+    # what the centralised critic sees per follower: "observations" (the followers' observations,
+    # as before) or "true_state" (ours: those and the nearest circles' true motion, core.critic_state)
+    critic_inputs: str = "observations"
     static_fraction: float = 0.0  # share of random-arena obstacles that lie still (core.scenario.RandomArena)
     gather_fraction: float = 0.0  # share of random-arena episodes that are gatherings (core.scenario.RandomArena)
     # an episode cut by the time limit is not an end of the task: bootstrap its last reward with
@@ -86,6 +90,7 @@ class MAPPOConfig(PPOConfig):
 
     def validate(self) -> None:
         super().validate()
+        critic_state_size(self.critic_inputs)  # raises on a name it does not know
         if self.critic not in ("mha", "concat"):
             raise ValueError(f"critic must be 'mha' or 'concat', got {self.critic!r}")
         if self.leader not in ("gppo", "los"):
@@ -138,6 +143,7 @@ def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True, ob
     _, fp = load_reward_params()
     fp = replace(fp, **cfg.reward_overrides)
     task = FormationTask(cfg.scenario, n_envs, seed=seed, reward_params=fp, auto_reset=auto_reset,
+                         critic_state=getattr(cfg, "critic_inputs", "observations") == "true_state",
                          overrides=formation_overrides(cfg), observations=observations, disturbance=disturbance,
                          features=getattr(cfg, "features", "lidar_orca"),
                          success_hold_s=getattr(cfg, "success_hold_s", 0.0),
@@ -156,10 +162,12 @@ def make_formation_task(cfg, n_envs: int, seed: int, auto_reset: bool = True, ob
 class FollowersModel(nn.Module):
     """Shared actor + centralised critic; the state_dict holds ``actor.*`` and ``critic.*``."""
 
-    def __init__(self, n_agents: int, critic: str, hidden: int = 128, heads: int = 4, n_obs: int = 36):
+    def __init__(self, n_agents: int, critic: str, hidden: int = 128, heads: int = 4, n_obs: int = 36,
+                 n_critic_extra: int = 0):
         super().__init__()
         self.actor = GaussianGRUActor(n_obs, 2, hidden)
-        self.critic = make_critic(critic, n_obs, n_agents, hidden, heads)
+        # the critic's per-follower input: the observation, then n_critic_extra true-state features
+        self.critic = make_critic(critic, n_obs + n_critic_extra, n_agents, hidden, heads)
 
 
 def widen_inputs(weight: torch.Tensor, old_dim: int, new_dim: int, blocks: int = 1) -> torch.Tensor:
@@ -184,7 +192,8 @@ class MAPPOTrainer:
         self.task = make_formation_task(cfg, cfg.n_envs, cfg.seed)
         self.N = cfg.n_followers
         self.n_obs = self.task.observation_size
-        self.model = FollowersModel(self.N, cfg.critic, cfg.hidden, cfg.heads, self.n_obs)
+        self.n_critic_extra = critic_state_size(cfg.critic_inputs)
+        self.model = FollowersModel(self.N, cfg.critic, cfg.hidden, cfg.heads, self.n_obs, self.n_critic_extra)
         with torch.no_grad():
             self.model.actor.log_std.fill_(cfg.init_log_std)
         self.pretrain_losses: list[float] = []
@@ -198,6 +207,7 @@ class MAPPOTrainer:
                                                   rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit,
                                                   label=cfg.restart_label, until_formed=cfg.restart_until_formed)
         self.obs = torch.as_tensor(self.task.reset())
+        self.cobs = self._critic_state()
         self.h = self.model.actor.initial_state(cfg.n_envs * self.N)
         self.start = torch.ones(cfg.n_envs)
         self.steps = 0
@@ -228,6 +238,12 @@ class MAPPOTrainer:
                     critic[key] = widen_inputs(critic[key], old_dim, new_dim, blocks)
             loaded.append(f"input layers widened {old_dim} -> {new_dim}")
         self.model.actor.load_state_dict(actor)
+        if self.n_critic_extra:  # a critic of observations only starts the true-state one: its new columns weighted 0
+            first = {"embed.0.weight": 1, "net.0.weight": self.N + 1}
+            for key, blocks in first.items():
+                if key in critic and critic[key].shape[1] == blocks * self.n_obs:
+                    critic[key] = widen_inputs(critic[key], self.n_obs, self.n_obs + self.n_critic_extra, blocks)
+                    loaded.append(f"critic input widened {self.n_obs} -> {self.n_obs + self.n_critic_extra} (true state)")
         own = self.model.critic.state_dict()
         if critic.keys() == own.keys() and all(critic[k].shape == own[k].shape for k in own):
             self.model.critic.load_state_dict(critic)
@@ -239,13 +255,25 @@ class MAPPOTrainer:
         self.cfg.pretrain_iterations = 0
         return loaded
 
+    def _critic_state(self) -> torch.Tensor:
+        """(E, N, extra) true-state critic features of the task's present state (empty without them)."""
+        if not self.n_critic_extra:
+            return torch.zeros(self.cfg.n_envs, self.N, 0)
+        return torch.as_tensor(self.task.critic_state())
+
+    def value(self, obs: torch.Tensor, cobs: torch.Tensor) -> torch.Tensor:
+        """The centralised critic's V_i from the observations (..., N, n_obs) and the true-state features."""
+        if not self.n_critic_extra:  # cobs may be None (trainer_node's rollouts over topics carry no true state)
+            return self.model.critic(obs)
+        return self.model.critic(torch.cat([obs, cobs], dim=-1))
+
     # ------------------------------------------------------------------ rollout
     @torch.no_grad()
     def collect(self):
         cfg, T, E, N, H = self.cfg, self.cfg.rollout_steps, self.cfg.n_envs, self.N, self.cfg.hidden
         buf = {"obs": torch.zeros(T, E, N, self.n_obs), "act": torch.zeros(T, E, N, 2), "logp": torch.zeros(T, E, N),
                "val": torch.zeros(T, E, N), "rew": torch.zeros(T, E, N), "done": torch.zeros(T, E),
-               "start": torch.zeros(T, E), "h": torch.zeros(T, E, N, H)}
+               "start": torch.zeros(T, E), "h": torch.zeros(T, E, N, H), "cobs": torch.zeros(T, E, N, self.n_critic_extra)}
         teacher = self.restart_teacher
         if teacher is not None:
             buf["stuck"], buf["label"] = torch.zeros(T, E, N), torch.zeros(T, E, N, 2)
@@ -257,25 +285,28 @@ class MAPPOTrainer:
                 buf["stuck"][t], buf["label"][t] = torch.as_tensor(stuck, dtype=torch.float32), torch.as_tensor(label)
             dist, self.h = self.model.actor.step(self.obs.view(E * N, -1), self.h, self.start.repeat_interleave(N))
             act = dist.sample()
-            val = self.model.critic(self.obs)
+            val = self.value(self.obs, self.cobs)
             cmd = unit_to_command(act.clamp(-1.0, 1.0).numpy().reshape(E, N, 2), self.task.rudder_limit, self.task.speed_limit)
             obs, rew, term, trunc, info = self.task.step(cmd)
             done = term | trunc
-            buf["obs"][t], buf["act"][t] = self.obs, act.view(E, N, 2)
+            buf["obs"][t], buf["act"][t], buf["cobs"][t] = self.obs, act.view(E, N, 2), self.cobs
             buf["logp"][t], buf["val"][t] = dist.log_prob(act).sum(-1).view(E, N), val
             buf["rew"][t] = torch.as_tensor(rew * cfg.reward_scale, dtype=torch.float32)
             cut = trunc & ~term
             if cfg.bootstrap_timeouts and cut.any():
                 final = torch.as_tensor(info["final_observation"][cut])
-                buf["rew"][t, torch.as_tensor(cut)] += cfg.gamma * self.model.critic(final)
+                final_c = (torch.as_tensor(info["final_critic_state"][cut]) if self.n_critic_extra
+                           else torch.zeros(final.shape[:-1] + (0,)))
+                buf["rew"][t, torch.as_tensor(cut)] += cfg.gamma * self.value(final, final_c)
             buf["done"][t] = torch.as_tensor(done, dtype=torch.float32)
             for e in np.flatnonzero(done):
                 self.episodes.append({"success": bool(info["success"][e]), "collision": bool(info["collision"][e]),
                                       "return": float(np.mean(info["episode_return"][e])),
                                       "time": float(info["episode_time"][e]), "steps": self.steps + (t + 1) * E})
             self.obs = torch.as_tensor(obs)
+            self.cobs = self._critic_state()
             self.start = buf["done"][t].clone()
-        last_val = self.model.critic(self.obs)
+        last_val = self.value(self.obs, self.cobs)
         buf["adv"], buf["ret"] = gae(buf["rew"], buf["val"], buf["done"], last_val, cfg.gamma, cfg.gae_lambda)
         self.steps += T * E
         return buf
@@ -302,7 +333,8 @@ class MAPPOTrainer:
                     ents.append(dist.entropy().sum(-1))
                     mus.append(dist.loc)
                 logp, ent = torch.stack(logps), torch.stack(ents)
-                val = self.model.critic(data["obs"][:, mb].reshape(L * B, N, -1)).view(L, B, N)
+                cobs = data["cobs"][:, mb].reshape(L * B, N, -1) if self.n_critic_extra else None
+                val = self.value(data["obs"][:, mb].reshape(L * B, N, -1), cobs).view(L, B, N)
                 adv = data["adv"][:, mb]
                 adv = (adv - adv.mean()) / (adv.std() + 1e-8)
                 ratio = (logp - data["logp"][:, mb]).exp()
@@ -350,6 +382,7 @@ class MAPPOTrainer:
         load_training_state(self, path)
         cfg = self.cfg
         self.obs = torch.as_tensor(self.task.reset(seeds=cfg.seed * 1_000_003 + self.steps + np.arange(cfg.n_envs)))
+        self.cobs = self._critic_state()
         self.h = self.model.actor.initial_state(cfg.n_envs * self.N)
         self.start = torch.ones(cfg.n_envs)
 
