@@ -22,6 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .geometry import closest_approach
+from .vessel import body_to_world
+
 __all__ = ["N_CIRCLES", "PER_CIRCLE", "RANGE_M", "CRITIC_INPUTS", "critic_state_size", "circle_features"]
 
 N_CIRCLES = 4
@@ -50,15 +53,11 @@ def circle_features(eta: np.ndarray, vel: np.ndarray, circles: np.ndarray, circl
     radius = np.broadcast_to(circles[:, None, :, 2], rel.shape[:-1])
     rim = np.hypot(rel[..., 0], rel[..., 1]) - radius
     present = (radius > 0.0) & (rim < RANGE_M)
-    vv = (rvel ** 2).sum(-1)
-    moving = vv > 1e-12
-    t = np.where(moving, -(rel * rvel).sum(-1) / np.where(moving, vv, 1.0), 0.0)
-    t = np.clip(t, 0.0, TIME_CAP_S)
-    closest = rel + rvel * t[..., None]
+    t, closest = closest_approach(rel, rvel, TIME_CAP_S)
     closest_rim = np.clip(np.hypot(closest[..., 0], closest[..., 1]) - radius, 0.0, 60.0)
-    c, s = np.cos(eta[..., 2])[..., None], np.sin(eta[..., 2])[..., None]  # world -> body: R(psi)^T
-    body = lambda v: np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)  # noqa: E731
-    rows = np.concatenate([np.ones(rel.shape[:-1] + (1,)), body(rel) / 60.0, body(rvel) / 5.0,
+    psi = eta[..., 2, None]  # world -> body frame: rotate by -psi
+    rows = np.concatenate([np.ones(rel.shape[:-1] + (1,)), body_to_world(-psi, rel) / 60.0,
+                           body_to_world(-psi, rvel) / 5.0,
                            radius[..., None] / 10.0, t[..., None] / TIME_CAP_S, closest_rim[..., None] / 60.0],
                           axis=-1)
     rows = np.where(present[..., None], rows, 0.0)

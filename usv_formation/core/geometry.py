@@ -35,6 +35,7 @@ __all__ = [
     "pack_segments",
     "clearance",
     "clearance_with_index",
+    "closest_approach",
     "KIND_NONE",
     "KIND_CIRCLE",
     "KIND_SEGMENT",
@@ -319,3 +320,16 @@ def clearance(points, circles, segments, boxes, self_box=None) -> np.ndarray:
     excludes each vessel's own hull.
     """
     return clearance_with_index(points, circles, segments, boxes, self_box)[0]
+
+
+def closest_approach(rel_pos, rel_vel, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """Straight runs at constant velocity: for things at ``rel_pos`` (..., 2) moving at
+    ``rel_vel`` (..., 2) relative to an observer, the time of their closest approach, clipped to
+    [0, ``horizon``] s (0 for no relative motion), and where each is then relative to the observer
+    (..., 2)."""
+    rel_pos, rel_vel = np.asarray(rel_pos, float), np.asarray(rel_vel, float)
+    vv = (rel_vel ** 2).sum(axis=-1)
+    moving = vv > 1e-12
+    t = np.clip(-(rel_pos * rel_vel).sum(axis=-1) / np.where(moving, vv, 1.0), 0.0, float(horizon))
+    t = np.where(moving, t, 0.0)
+    return t, rel_pos + rel_vel * t[..., None]

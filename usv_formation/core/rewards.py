@@ -41,6 +41,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .geometry import closest_approach
 from .params import ParameterError, get_float, get_section, get_str, load_ros_params, params_dir
 
 
@@ -211,13 +212,9 @@ def collision_course_penalty(rel_pos, rel_vel, radius, hull_radius: float, p: Fo
 
     ``rel_pos`` / ``rel_vel`` (..., C, 2): each circle's centre and velocity relative to the
     follower; ``radius`` (..., C): the circles' radii (0: no circle, never costs). Returns (...)."""
-    rel_pos, rel_vel = np.asarray(rel_pos, float), np.asarray(rel_vel, float)
     radius = np.asarray(radius, float)
     T = float(p.collision_course_horizon)
-    vv = (rel_vel ** 2).sum(axis=-1)
-    t = np.clip(-(rel_pos * rel_vel).sum(axis=-1) / np.where(vv > 1e-12, vv, 1.0), 0.0, T)
-    t = np.where(vv > 1e-12, t, 0.0)
-    closest = rel_pos + rel_vel * t[..., None]
+    t, closest = closest_approach(rel_pos, rel_vel, T)
     d = np.hypot(closest[..., 0], closest[..., 1])
     reach = hull_radius + radius + p.collision_course_margin
     severity = np.clip((reach - d) / reach, 0.0, 1.0) * (1.0 - t / T)

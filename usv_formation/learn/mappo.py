@@ -232,18 +232,12 @@ class MAPPOTrainer:
         if old_dim != new_dim:
             key = "trunk.encoder.0.weight"
             actor[key] = widen_inputs(actor[key], old_dim, new_dim)
-            first = {"embed.0.weight": 1, "net.0.weight": self.N + 1}  # the MHA and the concatenating critic
-            for key, blocks in first.items():
-                if key in critic and critic[key].shape[1] == blocks * old_dim:
-                    critic[key] = widen_inputs(critic[key], old_dim, new_dim, blocks)
+            self._widen_critic(critic, old_dim, new_dim)
             loaded.append(f"input layers widened {old_dim} -> {new_dim}")
         self.model.actor.load_state_dict(actor)
-        if self.n_critic_extra:  # a critic of observations only starts the true-state one: its new columns weighted 0
-            first = {"embed.0.weight": 1, "net.0.weight": self.N + 1}
-            for key, blocks in first.items():
-                if key in critic and critic[key].shape[1] == blocks * self.n_obs:
-                    critic[key] = widen_inputs(critic[key], self.n_obs, self.n_obs + self.n_critic_extra, blocks)
-                    loaded.append(f"critic input widened {self.n_obs} -> {self.n_obs + self.n_critic_extra} (true state)")
+        # a critic of observations only starts the true-state one: its new columns weighted 0
+        if self.n_critic_extra and self._widen_critic(critic, self.n_obs, self.n_obs + self.n_critic_extra):
+            loaded.append(f"critic input widened {self.n_obs} -> {self.n_obs + self.n_critic_extra} (true state)")
         own = self.model.critic.state_dict()
         if critic.keys() == own.keys() and all(critic[k].shape == own[k].shape for k in own):
             self.model.critic.load_state_dict(critic)
@@ -255,13 +249,25 @@ class MAPPOTrainer:
         self.cfg.pretrain_iterations = 0
         return loaded
 
+    def _widen_critic(self, critic: dict, old_dim: int, new_dim: int) -> bool:
+        """Widen the first layer of a critic's ``state`` (the MHA's embedding or the concatenating
+        critic's [o_i, o_1..o_N] layer) from ``old_dim`` to ``new_dim`` inputs a follower, in place,
+        where it has ``old_dim``; True if it did."""
+        first = {"embed.0.weight": 1, "net.0.weight": self.N + 1}  # the MHA and the concatenating critic
+        widened = False
+        for key, blocks in first.items():
+            if key in critic and critic[key].shape[1] == blocks * old_dim:
+                critic[key] = widen_inputs(critic[key], old_dim, new_dim, blocks)
+                widened = True
+        return widened
+
     def _critic_state(self) -> torch.Tensor:
         """(E, N, extra) true-state critic features of the task's present state (empty without them)."""
         if not self.n_critic_extra:
             return torch.zeros(self.cfg.n_envs, self.N, 0)
         return torch.as_tensor(self.task.critic_state())
 
-    def value(self, obs: torch.Tensor, cobs: torch.Tensor) -> torch.Tensor:
+    def value(self, obs: torch.Tensor, cobs: torch.Tensor | None) -> torch.Tensor:
         """The centralised critic's V_i from the observations (..., N, n_obs) and the true-state features."""
         if not self.n_critic_extra:  # cobs may be None (trainer_node's rollouts over topics carry no true state)
             return self.model.critic(obs)
@@ -295,8 +301,7 @@ class MAPPOTrainer:
             cut = trunc & ~term
             if cfg.bootstrap_timeouts and cut.any():
                 final = torch.as_tensor(info["final_observation"][cut])
-                final_c = (torch.as_tensor(info["final_critic_state"][cut]) if self.n_critic_extra
-                           else torch.zeros(final.shape[:-1] + (0,)))
+                final_c = torch.as_tensor(info["final_critic_state"][cut]) if self.n_critic_extra else None
                 buf["rew"][t, torch.as_tensor(cut)] += cfg.gamma * self.value(final, final_c)
             buf["done"][t] = torch.as_tensor(done, dtype=torch.float32)
             for e in np.flatnonzero(done):
