@@ -516,6 +516,75 @@ def test_restart_coef_adds_its_loss_in_training_and_is_checked():
         small_cfg(restart_coef=1.0, restart_label="forca").validate()
 
 
+def test_park_teacher_labels_are_its_models_actions_where_a_follower_parks_behind_a_held_leader(tmp_path):
+    """ParkTeacher's labels are the teacher model's deterministic actions on its own (here: the first
+    36) features, its GRU stepped once a call and reset with a new episode; its mask is the leader
+    held and the follower within the radius of its place."""
+    from formation_states import followers_beside_places
+    from usv_formation.core.tasks import FormationTask
+    from usv_formation.learn.imitation import ParkTeacher
+    from usv_formation.policies.checkpoints import FollowerActorNet, shipped_follower_model
+
+    over = {"n_dynamic_obstacles": 1, "formation": {"layout": "ring", "n_followers": 3, "spacing": 20.0}}
+    task = FormationTask("random_arena", 1, seed=3, overrides=over, auto_reset=False,
+                         features="lidar_orca_motion_fellows")
+    task.reset()
+    model = shipped_follower_model(3, "mha_mappo")
+    teacher = ParkTeacher(task.world, model, "lidar_orca_motion_fellows", radius=10.0)
+    twin = FollowerActorNet(model, 1, 3)  # the same model run beside it, by hand
+    assert teacher.n_cols == 36
+
+    def place(offset_m, surge=0.0, leader_surge=0.0, new_episode=None):
+        followers_beside_places(task, (0.0, 0.0, 0.3), offset_m, surge, leader_surge)
+        obs = task.observe()
+        assert obs.shape == (1, 3, 70)
+        return obs, teacher.labels(task.world, new_episode, obs=obs)
+
+    for offset, surge in ((4.0, 0.0), (1.5, 0.5), (6.0, 1.0)):  # three steps of one episode
+        obs, (parking, label) = place(offset, surge)
+        assert parking.shape == (1, 3) and parking.all()
+        np.testing.assert_array_equal(label, twin.act_unit(obs[..., :36]).astype(np.float32))
+    assert not np.allclose(label, FollowerActorNet(model, 1, 3).act_unit(obs[..., :36]))  # the GRU state counts
+    obs, (_, label) = place(4.0, new_episode=np.array([True]))  # a new episode: the GRU starts over
+    np.testing.assert_array_equal(label, FollowerActorNet(model, 1, 3).act_unit(obs[..., :36]).astype(np.float32))
+    assert not place(12.0)[1][0].any()  # beyond the radius
+    assert not place(4.0, leader_surge=2.0)[1][0].any()  # the leader under way: its place moves
+    with pytest.raises(ValueError, match="needs the followers' observations"):
+        teacher.labels(task.world)
+    with pytest.raises(ValueError, match="parameter 'radius' must be a finite number > 0"):
+        ParkTeacher(task.world, model, "lidar_orca_motion_fellows", radius=0.0)
+    # a teacher on features the student lacks is refused, by name
+    motion = MAPPOTrainer(small_cfg(features="lidar_orca_motion_fellows"))
+    motion.save(tmp_path / "motion.pt")
+    plain = FormationTask("random_arena", 1, seed=3, overrides=over, auto_reset=False)
+    with pytest.raises(ValueError, match="neither the student's .'lidar_orca'. nor 'lidar_orca'"):
+        ParkTeacher(plain.world, tmp_path / "motion.pt", "lidar_orca")
+
+
+def test_park_teacher_coef_adds_its_loss_in_training_and_is_checked(capsys):
+    from usv_formation.cli import main
+    from usv_formation.policies.checkpoints import shipped_follower_model
+
+    model = str(shipped_follower_model(3, "mha_mappo"))
+    tr = MAPPOTrainer(small_cfg(park_teacher=model, park_teacher_coef=1.0, park_teacher_radius=50.0))
+    buf = tr.collect()
+    assert buf["stuck"].shape == buf["rew"].shape and buf["label"].shape == buf["act"].shape
+    stats = tr.update(buf)
+    assert 0.0 <= stats["park_teacher_fraction"] <= 1.0 and math.isfinite(stats["park_teacher_loss"])
+    assert "restart_loss" not in stats
+    with pytest.raises(ValueError, match="needs park_teacher"):
+        small_cfg(park_teacher_coef=1.0).validate()
+    with pytest.raises(ValueError, match="exclude each other"):
+        small_cfg(park_teacher=model, park_teacher_coef=1.0, restart_coef=0.1).validate()
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match="park_teacher_radius must be a finite number > 0"):
+            small_cfg(park_teacher_radius=bad).validate()
+    assert main(["train", "followers", "--steps", "10", "--park-teacher-weight", "1"]) == 2
+    assert "needs park_teacher" in capsys.readouterr().err
+    assert main(["train", "followers", "--steps", "10", "--park-teacher-weight", "-1", "--park-teacher", model]) == 2
+    assert "park_teacher_coef must be a finite number >= 0" in capsys.readouterr().err
+
+
 def test_reset_log_std_replaces_the_init_models_std_and_mean_bound_is_checked():
     from usv_formation.learn.mappo import MAPPOConfig, MAPPOTrainer
 

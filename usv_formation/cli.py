@@ -187,7 +187,9 @@ def _cmd_train(args) -> int:
                           park_speed=args.park_speed, park_at_goal=args.park_at_goal,
                           mean_bound_coef=args.mean_bound, reset_log_std=args.reset_log_std,
                           restart_coef=args.restart_teacher, restart_label=args.restart_label,
-                          restart_until_formed=args.restart_until_formed, critic_inputs=args.critic_inputs)
+                          restart_until_formed=args.restart_until_formed, critic_inputs=args.critic_inputs,
+                          park_teacher=args.park_teacher or "", park_teacher_coef=args.park_teacher_weight,
+                          park_teacher_radius=args.park_teacher_radius)
         if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
             cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
         for flag, value, low_ok in (("--collision-course", args.collision_course, True),
@@ -523,6 +525,15 @@ def main(argv=None) -> int:
     t.add_argument("--restart-until-formed", action="store_true",
                    help="followers: with --restart-teacher, label a follower once stuck on its whole way back "
                         "(until within d_e^2, the leader moving on or the episode's end), not at the stop only")
+    t.add_argument("--park-teacher", default=None, metavar="MODEL",
+                   help="followers: a follower model (.pt with its sidecar) whose actions label the park, the "
+                        "states where the leader holds station and a follower is within --park-teacher-radius of "
+                        "its place (ours; needs --park-teacher-weight)")
+    t.add_argument("--park-teacher-weight", type=float, default=0.0, metavar="W",
+                   help="followers: weight of an imitation loss toward --park-teacher's actions on those states "
+                        "(ours; 0: off; excludes --restart-teacher)")
+    t.add_argument("--park-teacher-radius", type=float, default=10.0, metavar="M",
+                   help="followers: with --park-teacher, label a follower within M m of its place")
     t.add_argument("--park-at-goal", action="store_true",
                    help="followers: the random arena's episodes too succeed only on the park (--park-error, "
                         "--park-speed) once the leader is at its goal (ours; training only, evaluation counts d_e^2)")

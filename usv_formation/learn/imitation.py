@@ -83,10 +83,11 @@ class RestartTeacher:
         self.until_formed = bool(until_formed)
         self.active = np.zeros((world.n_envs, self.ctx.n_followers), dtype=bool)  # on the way back (until_formed)
 
-    def labels(self, world, new_episode: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def labels(self, world, new_episode: np.ndarray | None = None, obs=None) -> tuple[np.ndarray, np.ndarray]:
         """``(stuck, label)``: (E, F) bool, and the teacher's command in the unit action box (E, F, 2)
         (meaningful where ``stuck``). ``new_episode`` (E,) bool: the environments whose episode
-        has just begun (with ``until_formed``, their followers are no longer on a way back)."""
+        has just begun (with ``until_formed``, their followers are no longer on a way back).
+        ``obs`` is not read (the MPC labels from the senses); :class:`ParkTeacher` needs it."""
         s = follower_senses(world)
         cmd, dist = self.law.nominal_command(s)
         lead_speed = np.hypot(s.leader_nu[:, 0], s.leader_nu[:, 1])
@@ -106,6 +107,60 @@ class RestartTeacher:
             cmd = cmd.copy()
             cmd[rows] = MPCFollowerPolicy(self.ctx, rows.size).act(sub)
         return stuck, command_to_unit(cmd, self.rudder_limit, self.speed_limit).astype(np.float32)
+
+
+class ParkTeacher:
+    """Labels from a trained follower model on the park: the states where the leader holds station
+    (slower than the MPC law's ``moving_speed``, so that its place is fixed) and a follower is within
+    ``radius`` m of its place (the last approach and the stop itself).
+
+    Why: the models trained on the motion features (``lidar_orca_motion_fellows``) fail fewer
+    random-arena episodes but stop 1.4-1.6 m short of their places in gatherings, where a model of
+    the 36 features parks (docs/followers.md, "A critic that sees the circles' motion"). Eq. 18 pays
+    little for the last metre and the loop back into a place costs -10 a step, so PPO alone does not
+    find the park again; a model that has the skill labels it. The teacher runs its own actor
+    (:class:`usv_formation.policies.checkpoints.FollowerActorNet`, its deterministic mean, its own GRU
+    state stepped on every step and reset with each episode) on its own features, which must be the
+    student's or their first 36 (``lidar_orca``, the prefix of every feature set). It reads only the
+    follower's own observation, as any policy does; the mask reads the leader's speed and the
+    follower's distance to its place, as :class:`RestartTeacher`'s does. MAPPO adds
+    ``park_teacher_coef`` x :func:`~usv_formation.learn.ppo_losses.masked_imitation_loss` on these
+    labels to the actor's loss (ours, not the paper's)."""
+
+    def __init__(self, world, model, student_features: str, radius: float = 10.0):
+        from ..core.observations import FOLLOWER_OBS, follower_feature_size
+        from ..policies.checkpoints import FollowerActorNet
+
+        if not (np.isfinite(radius) and radius > 0.0):
+            raise ValueError(f"parameter 'radius' must be a finite number > 0 m, got {radius!r}")
+        self.ctx = FollowerContext.from_world(world)
+        self.net = FollowerActorNet(model, world.n_envs, self.ctx.n_followers)
+        if self.net.features == student_features:
+            self.n_cols = follower_feature_size(student_features)
+        elif self.net.features == "lidar_orca":
+            self.n_cols = FOLLOWER_OBS
+        else:
+            raise ValueError(f"park teacher {model}: its features {self.net.features!r} are neither the student's "
+                             f"({student_features!r}) nor 'lidar_orca'")
+        self.law = MPCFollowerPolicy(self.ctx, world.n_envs)  # for the distance to the place and moving_speed
+        self.moving_speed = float(self.law.pk.moving_speed)
+        self.radius = float(radius)
+
+    def labels(self, world, new_episode: np.ndarray | None = None, obs=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(parking, label)``: (E, F) bool, and the teacher's action in the unit action box (E, F, 2)
+        for the observations ``obs`` (E, F, n) of the present state of ``world`` (meaningful where
+        ``parking``). Call it once a step, before the step: the teacher's GRU steps with it.
+        ``new_episode`` (E,) bool: the environments whose episode has just begun."""
+        if obs is None:
+            raise ValueError("ParkTeacher.labels needs the followers' observations 'obs'")
+        if new_episode is not None:
+            self.net.reset(np.asarray(new_episode, dtype=bool))
+        label = self.net.act_unit(np.asarray(obs)[..., :self.n_cols])
+        s = follower_senses(world)
+        _, dist = self.law.nominal_command(s)
+        lead_speed = np.hypot(s.leader_nu[:, 0], s.leader_nu[:, 1])
+        parking = (lead_speed[:, None] < self.moving_speed) & (dist < self.radius)
+        return parking, label.astype(np.float32)
 
 
 def command_to_unit(cmd: np.ndarray, rudder_limit: float, speed_limit: float) -> np.ndarray:

@@ -87,6 +87,12 @@ class MAPPOConfig(PPOConfig):
     restart_coef: float = 0.0
     restart_label: str = "law"  # RestartTeacher's labels: "law" (the MPC's nominal law) or "mpc" (its plan)
     restart_until_formed: bool = False  # RestartTeacher's until_formed: label the whole way back, not the stop only
+    # ours (0: off): weight of an imitation loss toward learn.imitation.ParkTeacher's labels, the
+    # actions of the follower model park_teacher (a path) where the leader holds station and a
+    # follower is within park_teacher_radius m of its place; excludes restart_coef (one label buffer)
+    park_teacher: str = ""
+    park_teacher_coef: float = 0.0
+    park_teacher_radius: float = 10.0
 
     def validate(self) -> None:
         super().validate()
@@ -100,13 +106,20 @@ class MAPPOConfig(PPOConfig):
         follower_feature_size(self.features)
         if not (math.isfinite(self.success_hold_s) and self.success_hold_s >= 0.0):  # as FormationTask checks it
             raise ValueError(f"success_hold_s must be a finite number >= 0 s, got {self.success_hold_s!r}")
-        for name in ("park_error", "park_speed", "mean_bound_coef", "restart_coef"):
+        for name in ("park_error", "park_speed", "mean_bound_coef", "restart_coef", "park_teacher_coef"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if self.reset_log_std is not None and not (math.isfinite(self.reset_log_std) and -5.0 <= self.reset_log_std <= 1.0):
             raise ValueError(f"reset_log_std must be a number in [-5, 1] (a standard deviation of 0.007-2.7 in the "
                              f"unit action box), got {self.reset_log_std!r}")
+        if not (math.isfinite(self.park_teacher_radius) and self.park_teacher_radius > 0.0):
+            raise ValueError(f"park_teacher_radius must be a finite number > 0 m, got {self.park_teacher_radius!r}")
+        if self.park_teacher_coef > 0 and not self.park_teacher:
+            raise ValueError(f"park_teacher_coef {self.park_teacher_coef!r} needs park_teacher (a follower model's path)")
+        if self.park_teacher_coef > 0 and self.restart_coef > 0:
+            raise ValueError(f"park_teacher_coef ({self.park_teacher_coef!r}) and restart_coef ({self.restart_coef!r}) "
+                             "exclude each other: both label the same imitation buffer")
         if self.park_at_goal and not self.park_error > 0:
             raise ValueError(f"park_at_goal needs park_error > 0 (the park it ends on), got {self.park_error!r}")
         if not (0.0 <= self.static_fraction <= 1.0):
@@ -206,6 +219,10 @@ class MAPPOTrainer:
             self.restart_teacher = RestartTeacher(self.task.world, max_error=self.task.rp.max_error,
                                                   rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit,
                                                   label=cfg.restart_label, until_formed=cfg.restart_until_formed)
+        elif cfg.park_teacher_coef > 0:
+            from .imitation import ParkTeacher
+
+            self.restart_teacher = ParkTeacher(self.task.world, cfg.park_teacher, cfg.features, cfg.park_teacher_radius)
         self.obs = torch.as_tensor(self.task.reset())
         self.cobs = self._critic_state()
         self.h = self.model.actor.initial_state(cfg.n_envs * self.N)
@@ -287,7 +304,7 @@ class MAPPOTrainer:
             buf["h"][t] = self.h.view(E, N, H)
             buf["start"][t] = self.start
             if teacher is not None:  # the world is in the state self.obs observes
-                stuck, label = teacher.labels(self.task.world, new_episode=self.start.numpy() > 0)
+                stuck, label = teacher.labels(self.task.world, new_episode=self.start.numpy() > 0, obs=self.obs.numpy())
                 buf["stuck"][t], buf["label"][t] = torch.as_tensor(stuck, dtype=torch.float32), torch.as_tensor(label)
             dist, self.h = self.model.actor.step(self.obs.view(E * N, -1), self.h, self.start.repeat_interleave(N))
             act = dist.sample()
@@ -325,6 +342,7 @@ class MAPPOTrainer:
         data = {k: sequence_chunks(v, L) for k, v in buf.items()}
         n_seq = n_chunk * E
         stats, restarts = [], []
+        imitation_coef = cfg.restart_coef or cfg.park_teacher_coef  # they exclude each other (validate)
         for _ in range(cfg.epochs):
             perm = torch.randperm(n_seq)
             for mb in perm.chunk(cfg.minibatches):
@@ -348,10 +366,10 @@ class MAPPOTrainer:
                 loss = policy_loss + value_loss - cfg.entropy_coef * ent.mean()
                 if cfg.mean_bound_coef:
                     loss = loss + cfg.mean_bound_coef * mean_bound_penalty(torch.stack(mus))
-                if cfg.restart_coef:
+                if imitation_coef:
                     restart = masked_imitation_loss(torch.stack(mus).view(L, B, N, 2), data["label"][:, mb],
                                                     data["stuck"][:, mb])
-                    loss = loss + cfg.restart_coef * restart
+                    loss = loss + imitation_coef * restart
                     restarts.append(restart.item())
                 self.opt.zero_grad()
                 loss.backward()
@@ -361,9 +379,12 @@ class MAPPOTrainer:
                               ((ratio - 1).abs() > cfg.clip).float().mean().item()))
         pl, vl, en, cf = np.mean(stats, axis=0)
         out = {"policy_loss": pl, "value_loss": vl, "entropy": en, "clip_fraction": cf}
-        if restarts:  # how often a follower stood stuck, and how far the actor is from the law there
+        if restarts and cfg.restart_coef:  # how often a follower stood stuck, and how far the actor is from the law there
             out["restart_loss"] = float(np.mean(restarts))
             out["stuck_fraction"] = float(buf["stuck"].mean())
+        elif restarts:  # how often a follower was parking, and how far the actor is from the teacher there
+            out["park_teacher_loss"] = float(np.mean(restarts))
+            out["park_teacher_fraction"] = float(buf["stuck"].mean())
         return out
 
     # ------------------------------------------------------------------ loop
