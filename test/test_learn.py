@@ -553,6 +553,19 @@ def test_park_teacher_labels_are_its_models_actions_where_a_follower_parks_behin
         teacher.labels(task.world)
     with pytest.raises(ValueError, match="parameter 'radius' must be a finite number > 0"):
         ParkTeacher(task.world, model, "lidar_orca_motion_fellows", radius=0.0)
+    # model="law": the MPC's nominal law in the unit box, on the same mask
+    law = ParkTeacher(task.world, "law", "lidar_orca_motion_fellows", radius=10.0, rudder_limit=task.rudder_limit,
+                      speed_limit=task.speed_limit)
+    followers_beside_places(task, (0.0, 0.0, 0.3), 4.0, 0.0, 0.0)
+    parking, label = law.labels(task.world)  # no observations needed
+    from usv_formation.core.senses import follower_senses
+    from usv_formation.learn.imitation import command_to_unit
+
+    cmd, _ = law.law.nominal_command(follower_senses(task.world))
+    assert parking.all()
+    np.testing.assert_array_equal(label, command_to_unit(cmd, task.rudder_limit, task.speed_limit).astype(np.float32))
+    with pytest.raises(ValueError, match="needs rudder_limit and speed_limit"):
+        ParkTeacher(task.world, "law", "lidar_orca_motion_fellows")
     # a teacher on features the student lacks is refused, by name
     motion = MAPPOTrainer(small_cfg(features="lidar_orca_motion_fellows"))
     motion.save(tmp_path / "motion.pt")
@@ -572,6 +585,8 @@ def test_park_teacher_coef_adds_its_loss_in_training_and_is_checked(capsys):
     stats = tr.update(buf)
     assert 0.0 <= stats["park_teacher_fraction"] <= 1.0 and math.isfinite(stats["park_teacher_loss"])
     assert "restart_loss" not in stats
+    law = MAPPOTrainer(small_cfg(park_teacher="law", park_teacher_coef=1.0, park_teacher_radius=50.0))
+    assert math.isfinite(law.update(law.collect())["park_teacher_loss"])
     with pytest.raises(ValueError, match="needs park_teacher"):
         small_cfg(park_teacher_coef=1.0).validate()
     with pytest.raises(ValueError, match="exclude each other"):

@@ -526,7 +526,8 @@ def main(argv=None) -> int:
                    help="followers: with --restart-teacher, label a follower once stuck on its whole way back "
                         "(until within d_e^2, the leader moving on or the episode's end), not at the stop only")
     t.add_argument("--park-teacher", default=None, metavar="MODEL",
-                   help="followers: a follower model (.pt with its sidecar) whose actions label the park, the "
+                   help="followers: a follower model (.pt with its sidecar), or 'law' (the MPC's nominal law), "
+                        "whose actions label the park, the "
                         "states where the leader holds station and a follower is within --park-teacher-radius of "
                         "its place (ours; needs --park-teacher-weight)")
     t.add_argument("--park-teacher-weight", type=float, default=0.0, metavar="W",

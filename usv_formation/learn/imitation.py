@@ -123,17 +123,32 @@ class ParkTeacher:
     state stepped on every step and reset with each episode) on its own features, which must be the
     student's or their first 36 (``lidar_orca``, the prefix of every feature set). It reads only the
     follower's own observation, as any policy does; the mask reads the leader's speed and the
-    follower's distance to its place, as :class:`RestartTeacher`'s does. MAPPO adds
+    follower's distance to its place, as :class:`RestartTeacher`'s does. ``model="law"`` labels with
+    the MPC's nominal law instead (:class:`RestartTeacher`'s ``law``: turn to the place, or run on
+    while it lies inside the turning circle, then turn), a teacher that needs no trained model and
+    sees nothing in its way. MAPPO adds
     ``park_teacher_coef`` x :func:`~usv_formation.learn.ppo_losses.masked_imitation_loss` on these
     labels to the actor's loss (ours, not the paper's)."""
 
-    def __init__(self, world, model, student_features: str, radius: float = 10.0):
+    LAW = "law"
+
+    def __init__(self, world, model, student_features: str, radius: float = 10.0,
+                 rudder_limit: float | None = None, speed_limit: float | None = None):
         from ..core.observations import FOLLOWER_OBS, follower_feature_size
         from ..policies.checkpoints import FollowerActorNet
 
         if not (np.isfinite(radius) and radius > 0.0):
             raise ValueError(f"parameter 'radius' must be a finite number > 0 m, got {radius!r}")
         self.ctx = FollowerContext.from_world(world)
+        self.law = MPCFollowerPolicy(self.ctx, world.n_envs)  # for the distance to the place and moving_speed
+        self.moving_speed = float(self.law.pk.moving_speed)
+        self.radius = float(radius)
+        self.net = None
+        if str(model) == self.LAW:
+            if rudder_limit is None or speed_limit is None:
+                raise ValueError("ParkTeacher with model='law' needs rudder_limit and speed_limit (its unit box)")
+            self.rudder_limit, self.speed_limit = float(rudder_limit), float(speed_limit)
+            return
         self.net = FollowerActorNet(model, world.n_envs, self.ctx.n_followers)
         if self.net.features == student_features:
             self.n_cols = follower_feature_size(student_features)
@@ -142,22 +157,22 @@ class ParkTeacher:
         else:
             raise ValueError(f"park teacher {model}: its features {self.net.features!r} are neither the student's "
                              f"({student_features!r}) nor 'lidar_orca'")
-        self.law = MPCFollowerPolicy(self.ctx, world.n_envs)  # for the distance to the place and moving_speed
-        self.moving_speed = float(self.law.pk.moving_speed)
-        self.radius = float(radius)
 
     def labels(self, world, new_episode: np.ndarray | None = None, obs=None) -> tuple[np.ndarray, np.ndarray]:
         """``(parking, label)``: (E, F) bool, and the teacher's action in the unit action box (E, F, 2)
         for the observations ``obs`` (E, F, n) of the present state of ``world`` (meaningful where
         ``parking``). Call it once a step, before the step: the teacher's GRU steps with it.
         ``new_episode`` (E,) bool: the environments whose episode has just begun."""
-        if obs is None:
-            raise ValueError("ParkTeacher.labels needs the followers' observations 'obs'")
-        if new_episode is not None:
-            self.net.reset(np.asarray(new_episode, dtype=bool))
-        label = self.net.act_unit(np.asarray(obs)[..., :self.n_cols])
         s = follower_senses(world)
-        _, dist = self.law.nominal_command(s)
+        cmd, dist = self.law.nominal_command(s)
+        if self.net is None:
+            label = command_to_unit(cmd, self.rudder_limit, self.speed_limit)
+        else:
+            if obs is None:
+                raise ValueError("ParkTeacher.labels needs the followers' observations 'obs'")
+            if new_episode is not None:
+                self.net.reset(np.asarray(new_episode, dtype=bool))
+            label = self.net.act_unit(np.asarray(obs)[..., :self.n_cols])
         lead_speed = np.hypot(s.leader_nu[:, 0], s.leader_nu[:, 1])
         parking = (lead_speed[:, None] < self.moving_speed) & (dist < self.radius)
         return parking, label.astype(np.float32)

@@ -88,7 +88,7 @@ class MAPPOConfig(PPOConfig):
     restart_label: str = "law"  # RestartTeacher's labels: "law" (the MPC's nominal law) or "mpc" (its plan)
     restart_until_formed: bool = False  # RestartTeacher's until_formed: label the whole way back, not the stop only
     # ours (0: off): weight of an imitation loss toward learn.imitation.ParkTeacher's labels, the
-    # actions of the follower model park_teacher (a path) where the leader holds station and a
+    # actions of the follower model park_teacher (a path, or "law": the MPC's nominal law) where the leader holds station and a
     # follower is within park_teacher_radius m of its place; excludes restart_coef (one label buffer)
     park_teacher: str = ""
     park_teacher_coef: float = 0.0
@@ -222,7 +222,8 @@ class MAPPOTrainer:
         elif cfg.park_teacher_coef > 0:
             from .imitation import ParkTeacher
 
-            self.restart_teacher = ParkTeacher(self.task.world, cfg.park_teacher, cfg.features, cfg.park_teacher_radius)
+            self.restart_teacher = ParkTeacher(self.task.world, cfg.park_teacher, cfg.features, cfg.park_teacher_radius,
+                                               rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit)
         self.obs = torch.as_tensor(self.task.reset())
         self.cobs = self._critic_state()
         self.h = self.model.actor.initial_state(cfg.n_envs * self.N)
