@@ -548,6 +548,15 @@ def test_park_teacher_labels_are_its_models_actions_where_a_follower_parks_behin
     obs, (_, label) = place(4.0, new_episode=np.array([True]))  # a new episode: the GRU starts over
     np.testing.assert_array_equal(label, FollowerActorNet(model, 1, 3).act_unit(obs[..., :36]).astype(np.float32))
     assert not place(12.0)[1][0].any()  # beyond the radius
+    from usv_formation.core.senses import follower_senses
+
+    obs = place(4.0)[0]
+    nearest = follower_senses(task.world).ranges.min(axis=-1)  # (1, 3) m, the followers' nearest returns
+    for cut, labelled in ((float(nearest.min()), True), (float(nearest.max()) + 0.01, False)):  # at the nearest, past it
+        cleared = ParkTeacher(task.world, model, "lidar_orca_motion_fellows", radius=10.0, clearance=cut)
+        assert (cleared.labels(task.world, obs=obs)[0] == labelled).all()
+    with pytest.raises(ValueError, match="parameter 'clearance' must be a finite number >= 0"):
+        ParkTeacher(task.world, model, "lidar_orca_motion_fellows", clearance=-1.0)
     assert not place(4.0, leader_surge=2.0)[1][0].any()  # the leader under way: its place moves
     with pytest.raises(ValueError, match="needs the followers' observations"):
         teacher.labels(task.world)
@@ -591,6 +600,8 @@ def test_park_teacher_coef_adds_its_loss_in_training_and_is_checked(capsys):
         small_cfg(park_teacher_coef=1.0).validate()
     with pytest.raises(ValueError, match="exclude each other"):
         small_cfg(park_teacher=model, park_teacher_coef=1.0, restart_coef=0.1).validate()
+    with pytest.raises(ValueError, match="park_teacher_clearance must be a finite number >= 0"):
+        small_cfg(park_teacher_clearance=-2.0).validate()
     for bad in (0.0, -1.0, math.nan):
         with pytest.raises(ValueError, match="park_teacher_radius must be a finite number > 0"):
             small_cfg(park_teacher_radius=bad).validate()

@@ -189,7 +189,8 @@ def _cmd_train(args) -> int:
                           restart_coef=args.restart_teacher, restart_label=args.restart_label,
                           restart_until_formed=args.restart_until_formed, critic_inputs=args.critic_inputs,
                           park_teacher=args.park_teacher or "", park_teacher_coef=args.park_teacher_weight,
-                          park_teacher_radius=args.park_teacher_radius)
+                          park_teacher_radius=args.park_teacher_radius,
+                          park_teacher_clearance=args.park_teacher_clearance)
         if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
             cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
         for flag, value, low_ok in (("--collision-course", args.collision_course, True),
@@ -535,6 +536,9 @@ def main(argv=None) -> int:
                         "(ours; 0: off; excludes --restart-teacher)")
     t.add_argument("--park-teacher-radius", type=float, default=10.0, metavar="M",
                    help="followers: with --park-teacher, label a follower within M m of its place")
+    t.add_argument("--park-teacher-clearance", type=float, default=0.0, metavar="M",
+                   help="followers: with --park-teacher, label only where the follower's nearest lidar return is "
+                        "at least M m off (0: everywhere within the radius)")
     t.add_argument("--park-at-goal", action="store_true",
                    help="followers: the random arena's episodes too succeed only on the park (--park-error, "
                         "--park-speed) once the leader is at its goal (ours; training only, evaluation counts d_e^2)")

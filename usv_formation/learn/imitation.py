@@ -126,14 +126,15 @@ class ParkTeacher:
     follower's distance to its place, as :class:`RestartTeacher`'s does. ``model="law"`` labels with
     the MPC's nominal law instead (:class:`RestartTeacher`'s ``law``: turn to the place, or run on
     while it lies inside the turning circle, then turn), a teacher that needs no trained model and
-    sees nothing in its way. MAPPO adds
+    sees nothing in its way. With ``clearance`` > 0 only the states whose nearest lidar return is at
+    least that far are labelled: the evasions near obstacles stay the student's own. MAPPO adds
     ``park_teacher_coef`` x :func:`~usv_formation.learn.ppo_losses.masked_imitation_loss` on these
     labels to the actor's loss (ours, not the paper's)."""
 
     LAW = "law"
 
     def __init__(self, world, model, student_features: str, radius: float = 10.0,
-                 rudder_limit: float | None = None, speed_limit: float | None = None):
+                 rudder_limit: float | None = None, speed_limit: float | None = None, clearance: float = 0.0):
         from ..core.observations import FOLLOWER_OBS, follower_feature_size
         from ..policies.checkpoints import FollowerActorNet
 
@@ -142,7 +143,9 @@ class ParkTeacher:
         self.ctx = FollowerContext.from_world(world)
         self.law = MPCFollowerPolicy(self.ctx, world.n_envs)  # for the distance to the place and moving_speed
         self.moving_speed = float(self.law.pk.moving_speed)
-        self.radius = float(radius)
+        if not (np.isfinite(clearance) and clearance >= 0.0):
+            raise ValueError(f"parameter 'clearance' must be a finite number >= 0 m, got {clearance!r}")
+        self.radius, self.clearance = float(radius), float(clearance)
         self.net = None
         if str(model) == self.LAW:
             if rudder_limit is None or speed_limit is None:
@@ -175,6 +178,8 @@ class ParkTeacher:
             label = self.net.act_unit(np.asarray(obs)[..., :self.n_cols])
         lead_speed = np.hypot(s.leader_nu[:, 0], s.leader_nu[:, 1])
         parking = (lead_speed[:, None] < self.moving_speed) & (dist < self.radius)
+        if self.clearance > 0.0:
+            parking &= s.ranges.min(axis=-1) >= self.clearance
         return parking, label.astype(np.float32)
 
 

@@ -93,6 +93,7 @@ class MAPPOConfig(PPOConfig):
     park_teacher: str = ""
     park_teacher_coef: float = 0.0
     park_teacher_radius: float = 10.0
+    park_teacher_clearance: float = 0.0  # label only where the nearest lidar return is this far (0: everywhere)
 
     def validate(self) -> None:
         super().validate()
@@ -115,6 +116,8 @@ class MAPPOConfig(PPOConfig):
                              f"unit action box), got {self.reset_log_std!r}")
         if not (math.isfinite(self.park_teacher_radius) and self.park_teacher_radius > 0.0):
             raise ValueError(f"park_teacher_radius must be a finite number > 0 m, got {self.park_teacher_radius!r}")
+        if not (math.isfinite(self.park_teacher_clearance) and self.park_teacher_clearance >= 0.0):
+            raise ValueError(f"park_teacher_clearance must be a finite number >= 0 m, got {self.park_teacher_clearance!r}")
         if self.park_teacher_coef > 0 and not self.park_teacher:
             raise ValueError(f"park_teacher_coef {self.park_teacher_coef!r} needs park_teacher (a follower model's path)")
         if self.park_teacher_coef > 0 and self.restart_coef > 0:
@@ -223,7 +226,8 @@ class MAPPOTrainer:
             from .imitation import ParkTeacher
 
             self.restart_teacher = ParkTeacher(self.task.world, cfg.park_teacher, cfg.features, cfg.park_teacher_radius,
-                                               rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit)
+                                               rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit,
+                                               clearance=cfg.park_teacher_clearance)
         self.obs = torch.as_tensor(self.task.reset())
         self.cobs = self._critic_state()
         self.h = self.model.actor.initial_state(cfg.n_envs * self.N)
