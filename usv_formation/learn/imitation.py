@@ -37,6 +37,15 @@ from ..policies.mpc import MPCFollowerPolicy
 TEACHERS = ("forca", "mpc")
 
 
+def held_places(law: MPCFollowerPolicy, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What both teachers' masks start from: the MPC law's nominal command (E, F, 2), each
+    follower's distance to its place (E, F) m, and whether each environment's leader holds
+    station (E, 1) bool: slower than the law's ``moving_speed``, so that its places are fixed."""
+    cmd, dist = law.nominal_command(s)
+    lead_speed = np.hypot(s.leader_nu[:, 0], s.leader_nu[:, 1])
+    return cmd, dist, (lead_speed < float(law.pk.moving_speed))[:, None]
+
+
 class RestartTeacher:
     """Labels for the states where a follower stands still out of its place while the leader is stopped.
 
@@ -77,7 +86,6 @@ class RestartTeacher:
         self.label = label
         self.ctx = FollowerContext.from_world(world)
         self.law = MPCFollowerPolicy(self.ctx, world.n_envs)
-        self.moving_speed = float(self.law.pk.moving_speed)
         self.stuck_speed, self.max_error = float(stuck_speed), float(max_error)
         self.rudder_limit, self.speed_limit = rudder_limit, speed_limit
         self.until_formed = bool(until_formed)
@@ -89,10 +97,9 @@ class RestartTeacher:
         has just begun (with ``until_formed``, their followers are no longer on a way back).
         ``obs`` is not read (the MPC labels from the senses); :class:`ParkTeacher` needs it."""
         s = follower_senses(world)
-        cmd, dist = self.law.nominal_command(s)
-        lead_speed = np.hypot(s.leader_nu[:, 0], s.leader_nu[:, 1])
+        cmd, dist, leader_held = held_places(self.law, s)
         own_speed = np.hypot(s.nu[..., 0], s.nu[..., 1])
-        held = (lead_speed[:, None] < self.moving_speed) & (dist > self.max_error)
+        held = leader_held & (dist > self.max_error)
         stuck = held & (own_speed < self.stuck_speed)
         if self.until_formed:
             if new_episode is not None:
@@ -140,11 +147,10 @@ class ParkTeacher:
 
         if not (np.isfinite(radius) and radius > 0.0):
             raise ValueError(f"parameter 'radius' must be a finite number > 0 m, got {radius!r}")
-        self.ctx = FollowerContext.from_world(world)
-        self.law = MPCFollowerPolicy(self.ctx, world.n_envs)  # for the distance to the place and moving_speed
-        self.moving_speed = float(self.law.pk.moving_speed)
         if not (np.isfinite(clearance) and clearance >= 0.0):
             raise ValueError(f"parameter 'clearance' must be a finite number >= 0 m, got {clearance!r}")
+        self.ctx = FollowerContext.from_world(world)
+        self.law = MPCFollowerPolicy(self.ctx, world.n_envs)  # held_places: the distance to the place, the leader held
         self.radius, self.clearance = float(radius), float(clearance)
         self.net = None
         if str(model) == self.LAW:
@@ -167,7 +173,7 @@ class ParkTeacher:
         ``parking``). Call it once a step, before the step: the teacher's GRU steps with it.
         ``new_episode`` (E,) bool: the environments whose episode has just begun."""
         s = follower_senses(world)
-        cmd, dist = self.law.nominal_command(s)
+        cmd, dist, leader_held = held_places(self.law, s)
         if self.net is None:
             label = command_to_unit(cmd, self.rudder_limit, self.speed_limit)
         else:
@@ -176,8 +182,7 @@ class ParkTeacher:
             if new_episode is not None:
                 self.net.reset(np.asarray(new_episode, dtype=bool))
             label = self.net.act_unit(np.asarray(obs)[..., :self.n_cols])
-        lead_speed = np.hypot(s.leader_nu[:, 0], s.leader_nu[:, 1])
-        parking = (lead_speed[:, None] < self.moving_speed) & (dist < self.radius)
+        parking = leader_held & (dist < self.radius)
         if self.clearance > 0.0:
             parking &= s.ranges.min(axis=-1) >= self.clearance
         return parking, label.astype(np.float32)

@@ -215,17 +215,17 @@ class MAPPOTrainer:
         self.pretrain_losses: list[float] = []
         self.opt = torch.optim.Adam([{"params": self.model.actor.parameters(), "lr": cfg.actor_lr},
                                      {"params": self.model.critic.parameters(), "lr": cfg.critic_lr}], eps=1e-5)
-        self.restart_teacher = None
+        self.imitation_teacher = None  # RestartTeacher or ParkTeacher: the labels of the masked imitation loss
         if cfg.restart_coef > 0:
             from .imitation import RestartTeacher
 
-            self.restart_teacher = RestartTeacher(self.task.world, max_error=self.task.rp.max_error,
+            self.imitation_teacher = RestartTeacher(self.task.world, max_error=self.task.rp.max_error,
                                                   rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit,
                                                   label=cfg.restart_label, until_formed=cfg.restart_until_formed)
         elif cfg.park_teacher_coef > 0:
             from .imitation import ParkTeacher
 
-            self.restart_teacher = ParkTeacher(self.task.world, cfg.park_teacher, cfg.features, cfg.park_teacher_radius,
+            self.imitation_teacher = ParkTeacher(self.task.world, cfg.park_teacher, cfg.features, cfg.park_teacher_radius,
                                                rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit,
                                                clearance=cfg.park_teacher_clearance)
         self.obs = torch.as_tensor(self.task.reset())
@@ -302,7 +302,7 @@ class MAPPOTrainer:
         buf = {"obs": torch.zeros(T, E, N, self.n_obs), "act": torch.zeros(T, E, N, 2), "logp": torch.zeros(T, E, N),
                "val": torch.zeros(T, E, N), "rew": torch.zeros(T, E, N), "done": torch.zeros(T, E),
                "start": torch.zeros(T, E), "h": torch.zeros(T, E, N, H), "cobs": torch.zeros(T, E, N, self.n_critic_extra)}
-        teacher = self.restart_teacher
+        teacher = self.imitation_teacher
         if teacher is not None:
             buf["stuck"], buf["label"] = torch.zeros(T, E, N), torch.zeros(T, E, N, 2)
         for t in range(T):
