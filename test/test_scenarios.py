@@ -251,3 +251,38 @@ def test_a_ship_at_one_time_is_where_the_array_path_puts_it_to_the_bit():
             for a, b in zip(one, many):
                 assert a.shape[1:] == b.shape[1:] and a.shape[0] == 1
                 assert np.array_equal(a[0], b[0]), (ship.name, t)
+
+
+def test_crossing_time_factor_sets_when_each_obstacle_crosses_the_line():
+    """With the factor fixed at 1, every obstacle is on the line exactly when a vessel at
+    nominal_speed from the start gets to the same distance along it: (p0 + v t).u = U t at a
+    t with the crossing inside [0.2, 0.85] of the line and within the lateral spread. The
+    shipped range (0.8, 1.2) gives the draws of a scenario without the key."""
+    from dataclasses import replace
+
+    from usv_formation.core.scenario import sample_random_episodes
+
+    arena = load_scenario("random_arena").random
+    assert arena.crossing_time_factor == (0.8, 1.2)
+    exact = sample_random_episodes(replace(arena, crossing_time_factor=(1.0, 1.0), spawn_clear_radius=0.0),
+                                   np.random.default_rng(5), 50)
+    U, D = arena.nominal_speed, arena.start_goal_distance
+    u = exact["goal"] / np.linalg.norm(exact["goal"], axis=-1, keepdims=True)
+    n = np.stack([-u[:, 1], u[:, 0]], axis=-1)
+    p0, v = exact["moving_circles"][..., :2], exact["moving_circles"][..., 3:5]
+    pu, vu = np.einsum("ekc,ec->ek", p0, u), np.einsum("ekc,ec->ek", v, u)
+    t = pu / (U - vu)  # (p0 + v t).u = U t; obstacles are slower than U, so U - v.u > 0
+    cross = p0 + v * t[..., None]
+    np.testing.assert_allclose(np.einsum("ekc,ec->ek", cross, u), U * t, atol=1e-9)
+    assert np.all((U * t >= 0.2 * D - 1e-9) & (U * t <= 0.85 * D + 1e-9))
+    assert np.all(np.abs(np.einsum("ekc,ec->ek", cross, n)) <= arena.lateral_spread + 1e-9)
+    # the shipped range: on some obstacles the same equation puts the crossing off the line's window
+    shipped = sample_random_episodes(replace(arena, spawn_clear_radius=0.0), np.random.default_rng(5), 50)
+    p0s, vs = shipped["moving_circles"][..., :2], shipped["moving_circles"][..., 3:5]
+    ts = np.einsum("ekc,ec->ek", p0s, u) / (U - np.einsum("ekc,ec->ek", vs, u))
+    lateral = np.abs(np.einsum("ekc,ec->ek", p0s + vs * ts[..., None], n))
+    assert not np.all((U * ts >= 0.2 * D - 1e-9) & (U * ts <= 0.85 * D + 1e-9) & (lateral <= arena.lateral_spread + 1e-9))
+    # the key in the file (or an override) parses and is checked
+    assert load_scenario("random_arena", {"crossing_time_factor": [0.0, 2.0]}).random.crossing_time_factor == (0.0, 2.0)
+    with pytest.raises(ParameterError, match="crossing_time_factor"):
+        load_scenario("random_arena", {"crossing_time_factor": [1.5, 1.0]})

@@ -26,4 +26,5 @@
         obstacle_speed: [0.5, 2.0]
         lateral_spread: 40.0
         nominal_speed: 4.0
+        crossing_time_factor: [0.8, 1.2]  # each crosses the line at this factor (uniform) x the time a vessel at nominal_speed gets there
         spawn_clear_radius: 40.0

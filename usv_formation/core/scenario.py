@@ -106,6 +106,11 @@ class RandomArena:
     lateral_spread: float = 40.0
     nominal_speed: float = 4.0
     spawn_clear_radius: float = 30.0
+    # when each obstacle crosses the start-goal line, as a factor (drawn uniformly from this range)
+    # of the time a vessel at nominal_speed takes to get there: (0.8, 1.2), as shipped, makes every
+    # obstacle an encounter; a wider range spreads the crossings over the episode (a diagnostic of
+    # how much the timing makes the arena, docs/followers.md)
+    crossing_time_factor: tuple[float, float] = (0.8, 1.2)
     # share of episodes that are a gathering (Fig. 10's task in the arena): the leader starts at
     # its goal and holds, the followers start 40-90 m out at random headings and must come in
     # and park; 0 in the shipped scenario, a training option (docs/followers.md)
@@ -328,6 +333,7 @@ def parse_scenario(sc: Mapping[str, Any], source: str = "") -> Scenario:
             lateral_spread=get_float(ra, "lateral_spread", where=rw, low=0.0, default=40.0),
             nominal_speed=get_float(ra, "nominal_speed", where=rw, low=0.1, high=5.0, default=4.0),
             spawn_clear_radius=get_float(ra, "spawn_clear_radius", where=rw, low=0.0, default=30.0),
+            crossing_time_factor=_range_pair(ra, "crossing_time_factor", rw, (0.8, 1.2)),
             gather_fraction=get_float(ra, "gather_fraction", where=rw, low=0.0, high=1.0, default=0.0),
             static_fraction=get_float(ra, "static_fraction", where=rw, low=0.0, high=1.0, default=0.0),
         )
@@ -373,7 +379,7 @@ def sample_random_episodes(arena: RandomArena, rng: np.random.Generator, n_episo
         heading = rng.uniform(-math.pi, math.pi, m)
         speed = rng.uniform(*arena.obstacle_speed, m)
         radius = rng.uniform(*arena.obstacle_radius, m)
-        t_cross = s / arena.nominal_speed * rng.uniform(0.8, 1.2, m)
+        t_cross = s / arena.nominal_speed * rng.uniform(*arena.crossing_time_factor, m)
         vel = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
         p0 = cross - vel * t_cross[:, None]
         obstacles[e, k] = np.column_stack([p0, radius, vel])

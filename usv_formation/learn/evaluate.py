@@ -143,7 +143,7 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
                        baseline_params=None, slow_speed: float = 0.5, disturbance: str | None = None,
                        policy_options: dict | None = None, gather_fraction: float = 0.0,
                        park_error: float | None = None, park_speed: float | None = None,
-                       park_at_goal: bool = False, on_step=None) -> dict:
+                       park_at_goal: bool = False, on_step=None, arena: dict | None = None) -> dict:
     """Run ``episodes`` formation episodes (episode k on seed + k) with the followers driven by
     ``policy`` ('mha_mappo' / 'mappo' with ``model``, or 'forca', 'fapf') behind the ``leader``
     ('gppo': the shipped or given G-PPO model; 'los'). Success: the leader at its goal and every
@@ -161,6 +161,8 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     scenario's, 0 off). ``bench/follower_parking.py`` measures the park with them. ``park_at_goal``
     (with ``park_error``): the random arena's episodes too end only on the park once the leader is
     home (the training option of that name; a diagnostic here, the success of the paper is d_e^2).
+    ``arena``: random-arena keys of the scenario replaced for this evaluation (e.g.
+    ``{"crossing_time_factor": [0.0, 2.0]}``, ``bench/arena_timing.py``; None: as shipped).
     ``on_step(world, ended)``: called after every step with the mask of the episodes that ended
     in it, before they are classified (the world still holds their last state); a diagnostic hook
     (``bench/follower_hits.py``)."""
@@ -175,7 +177,7 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     cfg = SimpleNamespace(reward_overrides={}, scenario=scenario, n_dynamic_obstacles=obstacles, layout=layout,
                           n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "",
                           gather_fraction=float(gather_fraction), park_error=park_error, park_speed=park_speed,
-                          park_at_goal=bool(park_at_goal))
+                          park_at_goal=bool(park_at_goal), arena_overrides=dict(arena or {}))
     # every follower policy acts on the senses (as in its node): the task's own features would go unused
     task = make_formation_task(cfg, episodes, seed, auto_reset=False, observations=False, disturbance=disturbance)
     task.reset(seeds=seed + np.arange(episodes))
