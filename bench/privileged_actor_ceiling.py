@@ -140,6 +140,7 @@ def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: 
     from types import SimpleNamespace
 
     from usv_formation.core.rewards import load_reward_params  # noqa: F401 (the task's defaults)
+    from usv_formation.learn.evaluate import classify_failure
     from usv_formation.learn.mappo import FollowersModel
 
     cfg = SimpleNamespace(reward_overrides={}, scenario="random_arena", n_dynamic_obstacles=obstacles, layout="ring",
@@ -161,12 +162,17 @@ def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: 
     done = np.zeros(E, dtype=bool)
     success, collision = np.zeros(E, dtype=bool), np.zeros(E, dtype=bool)
     max_steps = int(np.ceil(task.world.scenario.duration / task.world.dt)) + 1
+    failures, steps = [], np.zeros(E, dtype=np.int64)
     for _ in range(max_steps):
         a, h = net.act_deterministic(torch.as_tensor(obs.reshape(E * F, -1), dtype=torch.float64), h, start)
         start = torch.zeros_like(start)
         cmd = unit_to_command(a.numpy().reshape(E, F, 2), task.rudder_limit, task.speed_limit)
         obs, _, term, trunc, info = task.step(cmd)
         new = (term | trunc) & ~done
+        steps[~done] += 1
+        for e in np.flatnonzero(new & ~info["success"]):
+            failures.append(classify_failure(task.world, int(e), seed + int(e), int(steps[e]), 0.5,
+                                             bool(task.leader_reached[e])))
         success |= new & info["success"]
         collision |= new & info["collision"]
         done |= new
@@ -174,7 +180,20 @@ def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: 
             break
     return {"model": model, "privileged": privileged, "obstacles": obstacles, "episodes": episodes, "seed": seed,
             "success_rate": float(success.mean()), "collision_rate": float(collision.mean()),
-            "timeout_rate": float((done & ~success & ~collision).mean())}
+            "timeout_rate": float((done & ~success & ~collision).mean()), "failure_classes": failure_classes(failures, E),
+            "timeout_worst_error_m_median": median_worst_error(failures)}
+
+
+def failure_classes(failures: list[dict], episodes: int) -> dict:
+    """Share of all episodes per failure kind (``learn.evaluate.classify_failure``)."""
+    kinds = [f["kind"] for f in failures]
+    return {k: round(kinds.count(k) / episodes, 4) for k in sorted(set(kinds))}
+
+
+def median_worst_error(failures: list[dict]) -> float | None:
+    """The median, over the timeouts with the leader home, of the worst follower's distance to its place (m)."""
+    errs = [f["worst_error_m"] for f in failures if f["kind"] == "timeout_unformed"]
+    return round(float(np.median(errs)), 1) if errs else None
 
 
 def main(argv=None) -> int:
@@ -206,6 +225,8 @@ def main(argv=None) -> int:
         print(f"{'privileged' if privileged else 'plain'} {model} obstacles {n:2d}: success {r['success_rate']:.3f}  "
               f"collisions {r['collision_rate']:.3f}  timeouts {r['timeout_rate']:.3f}  ({args.episodes} episodes, "
               f"seeds {seed}+)", flush=True)
+        print("   failures (share of all episodes): " + ", ".join(f"{k} {v:.3f}" for k, v in r["failure_classes"].items())
+              + f"; worst follower off its place at a timeout, median {r['timeout_worst_error_m_median']} m", flush=True)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(rows, indent=2))
