@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from usv_formation.learn.evaluate import FOLLOWER_POLICIES, evaluate_followers  # noqa: E402
+from usv_formation.learn.evaluate import FOLLOWER_POLICIES, evaluate_followers, failure_shares  # noqa: E402
 
 
 def factor_range(text: str) -> tuple[float, float]:
@@ -65,8 +65,7 @@ def main(argv=None) -> int:
             r = evaluate_followers(args.policy, model=model, n_followers=args.followers, obstacles=n,
                                    episodes=args.episodes, seed=args.seed,
                                    arena={"crossing_time_factor": [lo, hi]})
-            kinds = [f["kind"] for f in r["failures"]]
-            share = {k: kinds.count(k) / args.episodes for k in set(kinds)}
+            share = failure_shares(r["failures"], args.episodes)
             follower_hit = share.get("follower_obstacle_slow", 0.0) + share.get("follower_obstacle_underway", 0.0)
             row = {"crossing_time_factor": [lo, hi], "obstacles": n, "episodes": args.episodes, "seed": args.seed,
                    "policy": args.policy, "model": model, "success_rate": r["success_rate"],

@@ -140,7 +140,7 @@ def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: 
     from types import SimpleNamespace
 
     from usv_formation.core.rewards import load_reward_params  # noqa: F401 (the task's defaults)
-    from usv_formation.learn.evaluate import classify_failure
+    from usv_formation.learn.evaluate import classify_failure, failure_shares
     from usv_formation.learn.mappo import FollowersModel
 
     cfg = SimpleNamespace(reward_overrides={}, scenario="random_arena", n_dynamic_obstacles=obstacles, layout="ring",
@@ -180,14 +180,8 @@ def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: 
             break
     return {"model": model, "privileged": privileged, "obstacles": obstacles, "episodes": episodes, "seed": seed,
             "success_rate": float(success.mean()), "collision_rate": float(collision.mean()),
-            "timeout_rate": float((done & ~success & ~collision).mean()), "failure_classes": failure_classes(failures, E),
+            "timeout_rate": float((done & ~success & ~collision).mean()), "failure_classes": failure_shares(failures, E),
             "timeout_worst_error_m_median": median_worst_error(failures)}
-
-
-def failure_classes(failures: list[dict], episodes: int) -> dict:
-    """Share of all episodes per failure kind (``learn.evaluate.classify_failure``)."""
-    kinds = [f["kind"] for f in failures]
-    return {k: round(kinds.count(k) / episodes, 4) for k in sorted(set(kinds))}
 
 
 def median_worst_error(failures: list[dict]) -> float | None:

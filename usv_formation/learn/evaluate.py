@@ -137,6 +137,12 @@ def classify_failure(world, e: int, seed: int, step: int, slow_speed: float = 0.
     return rec
 
 
+def failure_shares(failures: list[dict], episodes: int) -> dict[str, float]:
+    """Share of all ``episodes`` per failure kind of :func:`classify_failure`'s records."""
+    kinds = [f["kind"] for f in failures]
+    return {k: kinds.count(k) / episodes for k in sorted(set(kinds))}
+
+
 def evaluate_followers(policy: str, *, model: str | None = None, n_followers: int = 6, obstacles: int = 10,
                        episodes: int = 500, seed: int = 10_000, leader: str = "gppo", leader_model: str | None = None,
                        layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena",
