@@ -136,7 +136,8 @@ def train(args) -> Path:
 
 
 @torch.no_grad()
-def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: int) -> dict:
+def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: int,
+             duration: float | None = None) -> dict:
     from types import SimpleNamespace
 
     from usv_formation.core.rewards import load_reward_params  # noqa: F401 (the task's defaults)
@@ -145,7 +146,8 @@ def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: 
 
     cfg = SimpleNamespace(reward_overrides={}, scenario="random_arena", n_dynamic_obstacles=obstacles, layout="ring",
                           n_followers=6, spacing=20.0, leader="gppo", leader_model="", gather_fraction=0.0,
-                          park_error=None, park_speed=None, park_at_goal=False)
+                          park_error=None, park_speed=None, park_at_goal=False,
+                          arena_overrides={} if duration is None else {"duration": float(duration)})
     task = mappo.make_formation_task(cfg, episodes, seed, auto_reset=False, observations=True)
     if privileged:
         task = PrivilegedTask(task)
@@ -179,6 +181,7 @@ def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: 
         if done.all():
             break
     return {"model": model, "privileged": privileged, "obstacles": obstacles, "episodes": episodes, "seed": seed,
+            "duration_s": float(task.world.scenario.duration),
             "success_rate": float(success.mean()), "collision_rate": float(collision.mean()),
             "timeout_rate": float((done & ~success & ~collision).mean()), "failure_classes": failure_shares(failures, E),
             "timeout_worst_error_m_median": median_worst_error(failures)}
@@ -202,8 +205,12 @@ def main(argv=None) -> int:
     ap.add_argument("--privileged", action="store_true", help="with --evaluate: the model takes the 68 inputs")
     ap.add_argument("--obstacles", default="5,10")
     ap.add_argument("--episodes", type=int, default=2000)
+    ap.add_argument("--duration", type=float, help="evaluation: the episode's time limit in s (a diagnostic; "
+                    "default the scenario's 150 s)")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
+    if args.duration is not None and not (0 < args.duration < float("inf")):
+        ap.error(f"--duration {args.duration}: must be a number of seconds > 0")
     torch.set_num_threads(1)
     if args.evaluate is None:
         if not args.out:
@@ -214,11 +221,11 @@ def main(argv=None) -> int:
     seed = args.eval_seed
     rows = []
     for n in (int(x) for x in args.obstacles.split(",")):
-        r = evaluate(model, privileged, n, args.episodes, seed)
+        r = evaluate(model, privileged, n, args.episodes, seed, args.duration)
         rows.append(r)
         print(f"{'privileged' if privileged else 'plain'} {model} obstacles {n:2d}: success {r['success_rate']:.3f}  "
               f"collisions {r['collision_rate']:.3f}  timeouts {r['timeout_rate']:.3f}  ({args.episodes} episodes, "
-              f"seeds {seed}+)", flush=True)
+              f"seeds {seed}+, {r['duration_s']:g} s)", flush=True)
         print("   failures (share of all episodes): " + ", ".join(f"{k} {v:.3f}" for k, v in r["failure_classes"].items())
               + f"; worst follower off its place at a timeout, median {r['timeout_worst_error_m_median']} m", flush=True)
     if args.json:
