@@ -167,8 +167,9 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     scenario's, 0 off). ``bench/follower_parking.py`` measures the park with them. ``park_at_goal``
     (with ``park_error``): the random arena's episodes too end only on the park once the leader is
     home (the training option of that name; a diagnostic here, the success of the paper is d_e^2).
-    ``arena``: random-arena keys of the scenario replaced for this evaluation (e.g.
-    ``{"crossing_time_factor": [0.0, 2.0]}``, ``bench/arena_timing.py``; None: as shipped).
+    ``arena``: keys of the scenario (its top level or its ``random_arena`` section) replaced for
+    this evaluation, e.g. ``{"crossing_time_factor": [0.0, 2.0]}`` (``bench/arena_timing.py``) or
+    ``{"duration": 300.0}``; None: as shipped.
     ``on_step(world, ended)``: called after every step with the mask of the episodes that ended
     in it, before they are classified (the world still holds their last state); a diagnostic hook
     (``bench/follower_hits.py``)."""

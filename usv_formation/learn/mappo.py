@@ -151,7 +151,7 @@ def formation_overrides(cfg) -> dict:
         out["gather_fraction"] = float(cfg.gather_fraction)
     if getattr(cfg, "static_fraction", 0.0) > 0:  # training only, likewise
         out["static_fraction"] = float(cfg.static_fraction)
-    out.update(getattr(cfg, "arena_overrides", None) or {})  # evaluation's diagnostics (evaluate_followers' arena)
+    out.update(getattr(cfg, "arena_overrides", None) or {})  # scenario keys an evaluation replaces (evaluate_followers' arena)
     return out
 
 
