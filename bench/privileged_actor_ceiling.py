@@ -42,11 +42,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch  # noqa: E402
 
 import usv_formation.learn.mappo as mappo  # noqa: E402
-from usv_formation.core.critic_state import N_CIRCLES, PER_CIRCLE  # noqa: E402
+from usv_formation.core.critic_state import critic_state_size  # noqa: E402
 from usv_formation.core.gym_env import unit_to_command  # noqa: E402
 from usv_formation.policies.checkpoints import shipped_follower_model  # noqa: E402
 
-EXTRA = N_CIRCLES * PER_CIRCLE
+EXTRA = critic_state_size("true_state")  # the four nearest circles' 8 features each
 
 
 class PrivilegedTask:
@@ -103,14 +103,9 @@ def start_from_shipped(trainer: mappo.MAPPOTrainer) -> None:
     """The shipped model's weights, the input layers widened with zero columns where the trainer's
     observation is wider: it then acts and values exactly as the shipped model."""
     state = torch.load(shipped_follower_model(6, "mha_mappo"), map_location="cpu", weights_only=True)
-    actor = {k[6:]: v for k, v in state.items() if k.startswith("actor.")}
-    critic = {k[7:]: v for k, v in state.items() if k.startswith("critic.")}
-    if trainer.n_obs != 36:
-        actor["trunk.encoder.0.weight"] = mappo.widen_inputs(actor["trunk.encoder.0.weight"], 36, trainer.n_obs)
-        trainer._widen_critic(critic, 36, trainer.n_obs)
-    trainer.model.actor.load_state_dict(actor)
-    trainer.model.critic.load_state_dict(critic)
-    trainer.cfg.pretrain_iterations = 0  # a fine-tune: no DAgger warm start over the shipped weights
+    loaded = trainer.load_widened(state, 36)
+    if "critic" not in loaded:  # the comparison needs both runs to start from the shipped values too
+        raise SystemExit(f"the shipped critic did not load into the trainer's: {loaded}")
 
 
 def train(args) -> Path:
@@ -140,9 +135,8 @@ def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: 
              duration: float | None = None) -> dict:
     from types import SimpleNamespace
 
-    from usv_formation.core.rewards import load_reward_params  # noqa: F401 (the task's defaults)
-    from usv_formation.learn.evaluate import classify_failure, failure_shares
-    from usv_formation.learn.mappo import FollowersModel
+    from usv_formation.learn.evaluate import failure_shares, run_formation_episodes
+    from usv_formation.policies.networks import GaussianGRUActor
 
     cfg = SimpleNamespace(reward_overrides={}, scenario="random_arena", n_dynamic_obstacles=obstacles, layout="ring",
                           n_followers=6, spacing=20.0, leader="gppo", leader_model="", gather_fraction=0.0,
@@ -156,35 +150,24 @@ def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: 
     n_obs = state["actor.trunk.encoder.0.weight"].shape[1]
     if n_obs != obs.shape[-1]:
         raise SystemExit(f"{model} has {n_obs} inputs, the task gives {obs.shape[-1]} (--privileged: 68)")
-    net = FollowersModel(6, "mha", 128, 4, n_obs).actor
+    net = GaussianGRUActor(n_obs, 2, 128)
     net.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("actor.")})
     net = net.double()  # as the policies infer (policies.checkpoints.INFERENCE_DTYPE)
     E, F = episodes, 6
-    h, start = net.initial_state(E * F).double(), torch.ones(E * F, dtype=torch.float64)
-    done = np.zeros(E, dtype=bool)
-    success, collision = np.zeros(E, dtype=bool), np.zeros(E, dtype=bool)
-    max_steps = int(np.ceil(task.world.scenario.duration / task.world.dt)) + 1
-    failures, steps = [], np.zeros(E, dtype=np.int64)
-    for _ in range(max_steps):
-        a, h = net.act_deterministic(torch.as_tensor(obs.reshape(E * F, -1), dtype=torch.float64), h, start)
-        start = torch.zeros_like(start)
-        cmd = unit_to_command(a.numpy().reshape(E, F, 2), task.rudder_limit, task.speed_limit)
-        obs, _, term, trunc, info = task.step(cmd)
-        new = (term | trunc) & ~done
-        steps[~done] += 1
-        for e in np.flatnonzero(new & ~info["success"]):
-            failures.append(classify_failure(task.world, int(e), seed + int(e), int(steps[e]), 0.5,
-                                             bool(task.leader_reached[e])))
-        success |= new & info["success"]
-        collision |= new & info["collision"]
-        done |= new
-        if done.all():
-            break
+    memory = {"h": net.initial_state(E * F).double(), "start": torch.ones(E * F, dtype=torch.float64)}
+
+    def act(o: np.ndarray) -> np.ndarray:  # the actor's mean action, its GRU memory carried
+        a, memory["h"] = net.act_deterministic(torch.as_tensor(o.reshape(E * F, -1), dtype=torch.float64),
+                                               memory["h"], memory["start"])
+        memory["start"] = torch.zeros_like(memory["start"])
+        return unit_to_command(a.numpy().reshape(E, F, 2), task.rudder_limit, task.speed_limit)
+
+    r = run_formation_episodes(task, act, obs, seed)
     return {"model": model, "privileged": privileged, "obstacles": obstacles, "episodes": episodes, "seed": seed,
             "duration_s": float(task.world.scenario.duration),
-            "success_rate": float(success.mean()), "collision_rate": float(collision.mean()),
-            "timeout_rate": float((done & ~success & ~collision).mean()), "failure_classes": failure_shares(failures, E),
-            "timeout_worst_error_m_median": median_worst_error(failures)}
+            "success_rate": r["success_rate"], "collision_rate": r["collision_rate"],
+            "timeout_rate": r["timeout_rate"], "failure_classes": failure_shares(r["failures"], E),
+            "timeout_worst_error_m_median": median_worst_error(r["failures"])}
 
 
 def median_worst_error(failures: list[dict]) -> float | None:

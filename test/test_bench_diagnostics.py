@@ -68,3 +68,19 @@ def test_the_diagnostic_loop_counts_as_usv_formation_evaluate_does():
     assert mine["failure_classes"] == pytest.approx(failure_shares(ref["failures"], 6))
     with pytest.raises(SystemExit, match="68"):
         mod.evaluate(model, True, obstacles=5, episodes=2, seed=2_000_000)  # a 36-input model on 68 inputs
+
+
+def test_the_diagnostic_starts_from_the_shipped_weights_with_zero_columns_and_no_warm_start():
+    import torch
+
+    mod = load_script("bench/privileged_actor_ceiling.py")
+    cfg = mod.stage_config(steps=4096, seed=0)
+    cfg.n_envs = 2
+    trainer = mod.make_trainer(cfg, privileged=True)
+    mod.start_from_shipped(trainer)
+    shipped = torch.load(shipped_follower_model(6, "mha_mappo"), map_location="cpu", weights_only=True)
+    w = trainer.model.actor.trunk.encoder[0].weight
+    assert w.shape[1] == 68
+    torch.testing.assert_close(w[:, :36], shipped["actor.trunk.encoder.0.weight"])
+    assert torch.all(w[:, 36:] == 0)
+    assert trainer.cfg.pretrain_iterations == 0

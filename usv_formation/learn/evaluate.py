@@ -143,6 +143,54 @@ def failure_shares(failures: list[dict], episodes: int) -> dict[str, float]:
     return {k: kinds.count(k) / episodes for k in sorted(set(kinds))}
 
 
+def run_formation_episodes(task, act, obs, seed: int, slow_speed: float = 0.5, on_step=None) -> dict:
+    """Run the formation ``task`` (reset, ``auto_reset`` off, episode k on seed + k) until every
+    episode has ended, the followers' commands (E, F, 2) from ``act(obs)``, ``obs`` the task's
+    latest observation (the one of its reset first; None for a task without observations), and
+    count as :func:`evaluate_followers` reports: the rates, the per-episode outcomes and steps, and
+    one :func:`classify_failure` record per failed episode. ``on_step``: evaluate_followers'."""
+    n = task.world.n_envs
+    done = np.zeros(n, dtype=bool)
+    success = np.zeros(n, dtype=bool)
+    collision = np.zeros(n, dtype=bool)
+    follower_collision = np.zeros(n, dtype=bool)
+    ret = np.zeros(n)
+    t_end = np.full(n, np.nan)
+    err_sum = np.zeros(n)
+    n_live = np.zeros(n)
+    steps = np.zeros(n, dtype=np.int64)
+    max_steps = int(np.ceil(task.world.scenario.duration / task.world.dt)) + 1
+    failures: list[dict] = []
+    for _ in range(max_steps):
+        obs, rew, term, trunc, info = task.step(act(obs))
+        live = ~done
+        steps[live] += 1
+        ret[live] += rew[live].mean(axis=-1)
+        err_sum[live] += info["formation_error"][live] if np.ndim(info["formation_error"]) == 1 else info["formation_error"][live].mean(axis=-1)
+        n_live[live] += 1
+        new = (term | trunc) & live
+        if on_step is not None:
+            on_step(task.world, new)
+        for e in np.flatnonzero(new & ~info["success"]):
+            failures.append(classify_failure(task.world, int(e), seed + int(e), int(steps[e]), slow_speed,
+                                             bool(task.leader_reached[e])))
+        success |= new & info["success"]
+        collision |= new & info["collision"]
+        follower_collision |= new & info["follower_collision"].any(axis=-1)
+        t_end[new] = task.world.t[new]
+        done |= new
+        if done.all():
+            break
+    return {"disturbance": task.world.disturbance.params.name,
+            "success_rate": float(success.mean()),
+            "collision_rate": float(collision.mean()), "follower_collision_rate": float(follower_collision.mean()),
+            "timeout_rate": float((done & ~success & ~collision).mean()),
+            "navigation_time_s": float(np.nanmean(np.where(success, t_end, np.nan))) if success.any() else None,
+            "average_reward": float(ret.mean()), "mean_formation_error_m": float(np.mean(err_sum / np.maximum(n_live, 1))),
+            "episode_outcomes": np.where(success, "success", np.where(collision, "collision", "timeout")).tolist(),
+            "episode_steps": steps.tolist(), "failures": failures}
+
+
 def evaluate_followers(policy: str, *, model: str | None = None, n_followers: int = 6, obstacles: int = 10,
                        episodes: int = 500, seed: int = 10_000, leader: str = "gppo", leader_model: str | None = None,
                        layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena",
@@ -197,44 +245,6 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     # the policy the nodes run, on the senses the nodes receive
     follow = EngineFollowers(REGISTRY.get(policy)(FollowerContext.from_world(task.world), episodes, **options),
                              task.world)
-    done = np.zeros(episodes, dtype=bool)
-    success = np.zeros(episodes, dtype=bool)
-    collision = np.zeros(episodes, dtype=bool)
-    follower_collision = np.zeros(episodes, dtype=bool)
-    ret = np.zeros(episodes)
-    t_end = np.full(episodes, np.nan)
-    err_sum = np.zeros(episodes)
-    n_live = np.zeros(episodes)
-    steps = np.zeros(episodes, dtype=np.int64)
-    max_steps = int(np.ceil(task.world.scenario.duration / task.world.dt)) + 1
-    failures: list[dict] = []
-    for _ in range(max_steps):
-        _, rew, term, trunc, info = task.step(follow())
-        live = ~done
-        steps[live] += 1
-        ret[live] += rew[live].mean(axis=-1)
-        err_sum[live] += info["formation_error"][live] if np.ndim(info["formation_error"]) == 1 else info["formation_error"][live].mean(axis=-1)
-        n_live[live] += 1
-        new = (term | trunc) & live
-        if on_step is not None:
-            on_step(task.world, new)
-        for e in np.flatnonzero(new & ~info["success"]):
-            failures.append(classify_failure(task.world, int(e), seed + int(e), int(steps[e]), slow_speed,
-                                             bool(task.leader_reached[e])))
-        success |= new & info["success"]
-        collision |= new & info["collision"]
-        follower_collision |= new & info["follower_collision"].any(axis=-1)
-        t_end[new] = task.world.t[new]
-        done |= new
-        if done.all():
-            break
     return {"policy": policy, "model": model, "n_followers": n_followers, "leader": leader, "obstacles": obstacles,
             "episodes": episodes, "seed": seed,
-            "disturbance": task.world.disturbance.params.name,
-            "success_rate": float(success.mean()),
-            "collision_rate": float(collision.mean()), "follower_collision_rate": float(follower_collision.mean()),
-            "timeout_rate": float((done & ~success & ~collision).mean()),
-            "navigation_time_s": float(np.nanmean(np.where(success, t_end, np.nan))) if success.any() else None,
-            "average_reward": float(ret.mean()), "mean_formation_error_m": float(np.mean(err_sum / np.maximum(n_live, 1))),
-            "episode_outcomes": np.where(success, "success", np.where(collision, "collision", "timeout")).tolist(),
-            "episode_steps": steps.tolist(), "failures": failures}
+            **run_formation_episodes(task, lambda _obs: follow(), None, seed, slow_speed, on_step)}

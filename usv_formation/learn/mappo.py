@@ -249,6 +249,20 @@ class MAPPOTrainer:
         if old_dim != new_dim and not (features == "lidar_orca" and self.cfg.features == "lidar_orca_motion_fellows"):
             raise ValueError(f"--init: a model on the feature set {features!r} ({old_dim}) cannot start a "
                              f"training on {self.cfg.features!r} ({new_dim})")
+        loaded = self.load_widened(state, old_dim)
+        if self.cfg.reset_log_std is not None:
+            with torch.no_grad():
+                self.model.actor.log_std.fill_(self.cfg.reset_log_std)
+            loaded.append(f"log std reset to {self.cfg.reset_log_std:g}")
+        return loaded
+
+    def load_widened(self, state: dict, old_dim: int) -> list[str]:
+        """Start from a follower checkpoint's ``state`` whose observation is the first ``old_dim``
+        of this trainer's (no check of what the added ones mean: :meth:`load_init` makes that for
+        ``--init``); returns what was loaded. Input layers are widened with zero weights
+        (:func:`widen_inputs`), the critic loads where it then fits, and the DAgger warm start is
+        switched off: a fine-tune must not imitate a teacher over the loaded weights."""
+        new_dim = self.n_obs
         actor = {k[6:]: v for k, v in state.items() if k.startswith("actor.")}
         critic = {k[7:]: v for k, v in state.items() if k.startswith("critic.")}
         loaded = ["actor"]
@@ -265,10 +279,6 @@ class MAPPOTrainer:
         if critic.keys() == own.keys() and all(critic[k].shape == own[k].shape for k in own):
             self.model.critic.load_state_dict(critic)
             loaded.append("critic")
-        if self.cfg.reset_log_std is not None:
-            with torch.no_grad():
-                self.model.actor.log_std.fill_(self.cfg.reset_log_std)
-            loaded.append(f"log std reset to {self.cfg.reset_log_std:g}")
         self.cfg.pretrain_iterations = 0
         return loaded
 
