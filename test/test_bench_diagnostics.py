@@ -84,3 +84,52 @@ def test_the_diagnostic_starts_from_the_shipped_weights_with_zero_columns_and_no
     torch.testing.assert_close(w[:, :36], shipped["actor.trunk.encoder.0.weight"])
     assert torch.all(w[:, 36:] == 0)
     assert trainer.cfg.pretrain_iterations == 0
+
+
+def _empty_arena_world():
+    task = _task(1, 7, False)
+    task.reset(seeds=[7])
+    w = task.world
+    w.circles[:] = 0.0
+    w.circle_vel[:] = 0.0
+    return w
+
+
+def test_end_sweep_finds_a_circle_crossing_a_parked_place_when_and_only_when_it_passes():
+    mod = load_script("bench/follower_end_sweep.py")
+    w = _empty_arena_world()
+    ring = mod._parked_ring(w)[0]
+    place = ring[1]
+    out = (place - ring[0]) / np.linalg.norm(place - ring[0])  # away from the leader and the ring
+    r_hull = w.fp.vessel_radius
+    # a circle of 3 m leaving the place outwards at 1 m/s: the rims are within 8 m until t = 11 + r_hull
+    w.circles[0, 0] = [place[0], place[1], 3.0]
+    w.circle_vel[0, 0] = out
+    assert mod.ring_swept(w, near_m=8.0, from_s=11.0 + r_hull - 1.0)[0]
+    assert not mod.ring_swept(w, near_m=8.0, from_s=11.0 + r_hull + 1.0)[0]
+    assert mod.ring_clear_moment(w, top_speed=5.0)[0]  # it has left by the earliest arrival
+    w.circle_vel[0, 0] = 0.0
+    w.circles[0, 0] = [place[0], place[1], 3.0]  # a still circle on the place: never clear
+    assert not mod.ring_clear_moment(w, top_speed=5.0)[0]
+    assert mod.ring_swept(w, near_m=0.0, from_s=0.0)[0]
+
+
+def test_stuck_memory_reset_fires_for_a_follower_stopped_out_of_place_after_its_seconds_only():
+    import torch
+
+    mod = load_script("bench/follower_end_sweep.py")
+    obs = {"speed": np.array([[3.0, 0.0, 0.0]]), "follower_error": np.array([[5.0, 0.5]])}
+    task = SimpleNamespace(world=SimpleNamespace(n_envs=1, dt=0.5, obs=obs), n_followers=2,
+                           leader_reached=np.array([True]))
+    net = SimpleNamespace(start=torch.zeros(2))
+    reset = mod.StuckMemoryReset(task, net, seconds=10.0, max_error=2.0)
+    for _ in range(19):
+        reset()
+    assert reset.resets == 0 and net.start.sum() == 0  # 9.5 s stopped
+    reset()
+    assert reset.resets == 1 and net.start.tolist() == [1.0, 0.0]  # follower 2 is within d_e^2
+    task.leader_reached[:] = False  # a leader under way: the places move, nobody is stuck
+    net.start[:] = 0.0
+    for _ in range(40):
+        reset()
+    assert reset.resets == 1 and net.start.sum() == 0
