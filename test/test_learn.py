@@ -636,3 +636,71 @@ def test_reset_log_std_replaces_the_init_models_std_and_mean_bound_is_checked():
     for bad in ({"mean_bound_coef": -1.0}, {"mean_bound_coef": math.nan}, {"reset_log_std": 3.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             MAPPOConfig(**base, **bad).validate()
+
+
+def test_masked_imitation_loss_weighs_each_component():
+    mu = torch.tensor([[0.3, -1.2], [1.0, 0.0]])
+    label = torch.tensor([[0.0, 0.5], [0.0, 0.0]])
+    # the rudder's error (0.3, 1.0) weighs nothing: only the speed's 1.7 and 0 count, over 2 marked samples
+    loss = masked_imitation_loss(mu, label, torch.ones(2), torch.tensor([0.0, 1.0]))
+    assert loss.item() == pytest.approx(1.7**2 / 2)
+
+
+def _shield_world():
+    """One environment of 3 followers, every vessel 100 m from the next, heading east and still,
+    every circle slot empty."""
+    from types import SimpleNamespace
+
+    from usv_formation.learn.mappo import make_formation_task
+
+    cfg = SimpleNamespace(reward_overrides={}, scenario="random_arena", n_dynamic_obstacles=2, layout="ring",
+                          n_followers=3, spacing=20.0, leader="los", leader_model="", gather_fraction=0.0,
+                          park_error=None, park_speed=None, park_at_goal=False)
+    task = make_formation_task(cfg, 1, 3, auto_reset=False, observations=False)
+    task.reset(seeds=[3])
+    w = task.world
+    w.vessels.eta[:] = 0.0
+    w.vessels.eta[0, :, 1] = 100.0 * np.arange(4)
+    w.obs["velocity"] = np.zeros((1, 4, 2))
+    w.circles[:] = 0.0
+    w.circle_vel[:] = 0.0
+    return w
+
+
+def test_shield_teacher_labels_the_nearest_speed_that_keeps_clear_where_a_straight_run_hits_a_circle():
+    from usv_formation.learn.imitation import ShieldTeacher
+
+    w = _shield_world()
+    w.obs["velocity"][0, 1] = [4.0, 0.0]  # follower 1 (vessel 1) at 4 m/s east
+    w.circles[0, 0] = [20.0, 100.0, 3.0]  # a still circle of 3 m, 20 m ahead of it
+    teacher = ShieldTeacher(w, horizon=5.0, margin=1.0, speed_limit=5.0)
+    threatened, label = teacher.labels(w)
+    # at 4 m/s its rim reaches the circle's within 5 s; follower 2 and 3 are still and far from it
+    assert threatened.tolist() == [[True, False, False]]
+    # by hand, the least gap in 5 s at 0-5 m/s: 14.6, 9.6, 4.6, -0.4, -5.4, -10.4 m (20 - 5 s - 3 - 2.425):
+    # 2 m/s is the safe speed nearest 4, which is 2 * 2 / 5 - 1 = -0.2 in the unit box
+    assert label[0, 0, 1] == pytest.approx(-0.2)
+    assert teacher.dim_weights == (0.0, 1.0)
+    # a still fellow 8 m ahead leaves only the stop: at 1 m/s the hulls (2.425 m each) meet within 5 s
+    w.vessels.eta[0, 2, :2] = [8.0, 100.0]
+    threatened, label = teacher.labels(w)
+    assert threatened[0, 0] and label[0, 0, 1] == pytest.approx(-1.0)
+    # the circle 100 m ahead: nothing within 5 s, nothing labelled
+    w.vessels.eta[0, 2, :2] = [0.0, 200.0]
+    w.circles[0, 0] = [100.0, 100.0, 3.0]
+    threatened, _ = teacher.labels(w)
+    assert not threatened.any()
+    with pytest.raises(ValueError, match="horizon"):
+        ShieldTeacher(w, horizon=0.0)
+    with pytest.raises(ValueError, match="speeds"):
+        ShieldTeacher(w, speeds=(0.0, 9.0), speed_limit=5.0)
+
+
+def test_shield_teacher_coef_adds_its_loss_in_training_and_is_checked():
+    tr = MAPPOTrainer(small_cfg(shield_teacher_coef=1.0, n_dynamic_obstacles=10))
+    stats = tr.update(tr.collect())
+    assert 0.0 <= stats["shield_teacher_fraction"] <= 1.0 and math.isfinite(stats["shield_teacher_loss"])
+    with pytest.raises(ValueError, match="excludes restart_coef"):
+        small_cfg(shield_teacher_coef=1.0, restart_coef=1.0).validate()
+    with pytest.raises(ValueError, match="shield_horizon"):
+        small_cfg(shield_teacher_coef=1.0, shield_horizon=-1.0).validate()

@@ -190,7 +190,8 @@ def _cmd_train(args) -> int:
                           restart_until_formed=args.restart_until_formed, critic_inputs=args.critic_inputs,
                           park_teacher=args.park_teacher or "", park_teacher_coef=args.park_teacher_weight,
                           park_teacher_radius=args.park_teacher_radius,
-                          park_teacher_clearance=args.park_teacher_clearance)
+                          park_teacher_clearance=args.park_teacher_clearance,
+                          shield_teacher_coef=args.shield_teacher, shield_horizon=args.shield_horizon)
         if args.success_reward:  # ours, not the paper's (core.rewards.FollowerRewardParams.success_reward)
             cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": args.success_reward}
         for flag, value, low_ok in (("--collision-course", args.collision_course, True),
@@ -539,6 +540,12 @@ def main(argv=None) -> int:
     t.add_argument("--park-teacher-clearance", type=float, default=0.0, metavar="M",
                    help="followers: with --park-teacher, label only where the follower's nearest lidar return is "
                         "at least M m off (0: everywhere within the radius)")
+    t.add_argument("--shield-teacher", type=float, default=0.0, metavar="W",
+                   help="followers: weight of an imitation loss toward a speed that keeps clear, from the true "
+                        "states, where a follower's straight run at its speed would hit an obstacle circle within "
+                        "--shield-horizon s (training only; ours; 0: off; excludes --restart-teacher and --park-teacher)")
+    t.add_argument("--shield-horizon", type=float, default=5.0, metavar="S",
+                   help="followers: with --shield-teacher, the look-ahead of the straight runs, s")
     t.add_argument("--park-at-goal", action="store_true",
                    help="followers: the random arena's episodes too succeed only on the park (--park-error, "
                         "--park-speed) once the leader is at its goal (ours; training only, evaluation counts d_e^2)")

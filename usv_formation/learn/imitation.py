@@ -188,6 +188,92 @@ class ParkTeacher:
         return parking, label.astype(np.float32)
 
 
+class ShieldTeacher:
+    """Speed labels from the true states where a follower's straight run would hit an obstacle circle soon.
+
+    Why: the followers' largest loss is the hit under way. Five seconds before it the follower still
+    holds its place at cruise speed; it slows in the last 4-5 s, too late for a hull with a 20 m
+    turning circle, while slowing 10 s before would have cleared most of those circles
+    (docs/followers.md, "The hits under way"). A speed shield with the true states, run over the
+    shipped model, took four fifths of those hits away. The reward's collision-course cost did
+    not teach it (the actor can only infer that cost), and neither did an actor given the true
+    states as inputs, with PPO alone. This teacher says it directly, as a label, on the states
+    where it matters.
+
+    A follower is *threatened* when a straight run along its heading at its present speed over
+    ground brings its hull within ``margin`` m of an obstacle circle's rim inside ``horizon`` s, the
+    circles run on at their velocities. The label there is a speed from ``speeds``, for the same
+    straight run and with the other vessels (leader and fellows, run on at their velocities)
+    counted too. It is the speed closest to the present one among those that keep every gap of
+    ``margin`` m or more (the lower one on a tie), and where none does, the one with the widest
+    gap. Only the speed is labelled: :attr:`dim_weights` gives the rudder no weight in the loss.
+
+    It reads the world's true states, as the rewards and the training critic may. The labels
+    shape the actor in training only; the actor itself still acts on its 36 features, and nothing
+    of this reaches a node. MAPPO adds ``shield_teacher_coef`` x
+    :func:`~usv_formation.learn.ppo_losses.masked_imitation_loss` on these labels to the actor's
+    loss (ours, not the paper's)."""
+
+    dim_weights = (0.0, 1.0)  # rudder, speed in the unit action box
+
+    def __init__(self, world, horizon: float = 5.0, margin: float = 1.0, speeds=(0.0, 1.0, 2.0, 3.0, 4.0, 5.0),
+                 dt: float = 0.5, speed_limit: float | None = None):
+        if not (np.isfinite(horizon) and horizon > 0.0):
+            raise ValueError(f"parameter 'horizon' must be a finite number > 0 s, got {horizon!r}")
+        if not (np.isfinite(margin) and margin >= 0.0):
+            raise ValueError(f"parameter 'margin' must be a finite number >= 0 m, got {margin!r}")
+        self.speed_limit = float(world.max_speed if speed_limit is None else speed_limit)
+        self.speeds = np.asarray(speeds, dtype=float)
+        if self.speeds.ndim != 1 or not self.speeds.size or np.any((self.speeds < 0) | (self.speeds > self.speed_limit)):
+            raise ValueError(f"parameter 'speeds' must be speeds in [0, {self.speed_limit:g}] m/s, got {speeds!r}")
+        self.horizon, self.margin = float(horizon), float(margin)
+        self.ts = np.arange(dt, self.horizon + 1e-9, dt)  # (K,)
+        self.radius = float(world.fp.vessel_radius)
+
+    def _gaps(self, world, speeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Smallest rim gaps over the horizon of each follower's straight run at ``speeds`` (E, F, S):
+        to the circles (E, F, S) and to the other vessels (E, F, S), m."""
+        eta = world.vessels.eta
+        E, V = eta.shape[:2]
+        heading = np.stack([np.cos(eta[:, 1:, 2]), np.sin(eta[:, 1:, 2])], axis=-1)  # (E, F, 2)
+        t = self.ts[None, None, None, :, None]  # (1, 1, 1, K, 1)
+        own = eta[:, 1:, None, None, :2] + speeds[..., None, None] * t * heading[:, :, None, None, :]  # (E, F, S, K, 2)
+        c = world.circles
+        centre = c[:, None, None, None, :, :2] + world.circle_vel[:, None, None, None] * t[..., None]  # (E,1,1,K,C,2)
+        d = np.linalg.norm(own[..., None, :] - centre, axis=-1) - c[:, None, None, None, :, 2] - self.radius
+        d = np.where(c[:, None, None, None, :, 2] > 0, d, np.inf)
+        circle_gap = d.min(axis=(-1, -2)) if c.shape[1] else np.full(own.shape[:3], np.inf)
+        vel = world.obs["velocity"]  # (E, V, 2) map frame
+        others = eta[:, None, None, None, :, :2] + vel[:, None, None, None] * t[..., None]  # (E,1,1,K,V,2)
+        dv = np.linalg.norm(own[..., None, :] - others, axis=-1) - 2.0 * self.radius  # (E, F, S, K, V)
+        self_mask = np.zeros((V - 1, V), dtype=bool)
+        self_mask[np.arange(V - 1), np.arange(1, V)] = True  # follower i is vessel i + 1
+        dv = np.where(self_mask[None, :, None, None, :], np.inf, dv)
+        return circle_gap, dv.min(axis=(-1, -2))
+
+    def labels(self, world, new_episode: np.ndarray | None = None, obs=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(threatened, label)``: (E, F) bool, and the label in the unit action box (E, F, 2): the
+        rudder 0 (weighed 0), the speed as chosen above (meaningful where ``threatened``).
+        ``new_episode`` and ``obs`` are not read (the labels come from the present true state)."""
+        E, F = world.vessels.eta.shape[0], world.vessels.eta.shape[1] - 1
+        present = np.hypot(world.obs["velocity"][:, 1:, 0], world.obs["velocity"][:, 1:, 1])  # (E, F)
+        now_circle, _ = self._gaps(world, present[..., None])
+        threatened = now_circle[..., 0] < self.margin
+        label = np.zeros((E, F, 2), dtype=np.float32)
+        if threatened.any():
+            cands = np.broadcast_to(self.speeds, (E, F, self.speeds.size))
+            circle_gap, vessel_gap = self._gaps(world, cands)
+            gap = np.minimum(circle_gap, vessel_gap)
+            safe = gap >= self.margin
+            # the safe speed nearest the present one (lower on a tie: speeds ascending, argmin takes the first)
+            nearest = np.argmin(np.where(safe, np.abs(cands - present[..., None]), np.inf), axis=-1)
+            widest = np.argmax(gap, axis=-1)
+            pick = np.where(safe.any(axis=-1), nearest, widest)
+            speed = self.speeds[pick]
+            label[..., 1] = 2.0 * speed / self.speed_limit - 1.0
+        return threatened, label
+
+
 def command_to_unit(cmd: np.ndarray, rudder_limit: float, speed_limit: float) -> np.ndarray:
     """Inverse of ``unit_to_command``: [rudder rad, speed m/s] -> [-1, 1]^2."""
     cmd = np.asarray(cmd, dtype=float)

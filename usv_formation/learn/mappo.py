@@ -94,6 +94,11 @@ class MAPPOConfig(PPOConfig):
     park_teacher_coef: float = 0.0
     park_teacher_radius: float = 10.0
     park_teacher_clearance: float = 0.0  # label only where the nearest lidar return is this far (0: everywhere)
+    # ours (0: off): weight of an imitation loss toward learn.imitation.ShieldTeacher's speed labels (from
+    # the true states, like the rewards), on the states where a follower's straight run at its speed
+    # would hit an obstacle circle within shield_horizon s; excludes restart_coef and park_teacher_coef
+    shield_teacher_coef: float = 0.0
+    shield_horizon: float = 5.0
 
     def validate(self) -> None:
         super().validate()
@@ -107,7 +112,8 @@ class MAPPOConfig(PPOConfig):
         follower_feature_size(self.features)
         if not (math.isfinite(self.success_hold_s) and self.success_hold_s >= 0.0):  # as FormationTask checks it
             raise ValueError(f"success_hold_s must be a finite number >= 0 s, got {self.success_hold_s!r}")
-        for name in ("park_error", "park_speed", "mean_bound_coef", "restart_coef", "park_teacher_coef"):
+        for name in ("park_error", "park_speed", "mean_bound_coef", "restart_coef", "park_teacher_coef",
+                     "shield_teacher_coef"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -123,6 +129,11 @@ class MAPPOConfig(PPOConfig):
         if self.park_teacher_coef > 0 and self.restart_coef > 0:
             raise ValueError(f"park_teacher_coef ({self.park_teacher_coef!r}) and restart_coef ({self.restart_coef!r}) "
                              "exclude each other: both label the same imitation buffer")
+        if self.shield_teacher_coef > 0 and (self.park_teacher_coef > 0 or self.restart_coef > 0):
+            raise ValueError(f"shield_teacher_coef ({self.shield_teacher_coef!r}) excludes restart_coef and "
+                             "park_teacher_coef: all three label the same imitation buffer")
+        if not (math.isfinite(self.shield_horizon) and self.shield_horizon > 0.0):
+            raise ValueError(f"shield_horizon must be a finite number > 0 s, got {self.shield_horizon!r}")
         if self.park_at_goal and not self.park_error > 0:
             raise ValueError(f"park_at_goal needs park_error > 0 (the park it ends on), got {self.park_error!r}")
         if not (0.0 <= self.static_fraction <= 1.0):
@@ -229,6 +240,11 @@ class MAPPOTrainer:
             self.imitation_teacher = ParkTeacher(self.task.world, cfg.park_teacher, cfg.features, cfg.park_teacher_radius,
                                                rudder_limit=self.task.rudder_limit, speed_limit=self.task.speed_limit,
                                                clearance=cfg.park_teacher_clearance)
+        elif cfg.shield_teacher_coef > 0:
+            from .imitation import ShieldTeacher
+
+            self.imitation_teacher = ShieldTeacher(self.task.world, horizon=cfg.shield_horizon,
+                                                   speed_limit=self.task.speed_limit)
         self.obs = torch.as_tensor(self.task.reset())
         self.cobs = self._critic_state()
         self.h = self.model.actor.initial_state(cfg.n_envs * self.N)
@@ -358,7 +374,9 @@ class MAPPOTrainer:
         data = {k: sequence_chunks(v, L) for k, v in buf.items()}
         n_seq = n_chunk * E
         stats, restarts = [], []
-        imitation_coef = cfg.restart_coef or cfg.park_teacher_coef  # they exclude each other (validate)
+        imitation_coef = cfg.restart_coef or cfg.park_teacher_coef or cfg.shield_teacher_coef  # exclusive (validate)
+        dim_weights = getattr(self.imitation_teacher, "dim_weights", None)
+        dim_weights = torch.tensor(dim_weights) if dim_weights is not None else None
         for _ in range(cfg.epochs):
             perm = torch.randperm(n_seq)
             for mb in perm.chunk(cfg.minibatches):
@@ -384,7 +402,7 @@ class MAPPOTrainer:
                     loss = loss + cfg.mean_bound_coef * mean_bound_penalty(torch.stack(mus))
                 if imitation_coef:
                     restart = masked_imitation_loss(torch.stack(mus).view(L, B, N, 2), data["label"][:, mb],
-                                                    data["stuck"][:, mb])
+                                                    data["stuck"][:, mb], dim_weights)
                     loss = loss + imitation_coef * restart
                     restarts.append(restart.item())
                 self.opt.zero_grad()
@@ -398,6 +416,9 @@ class MAPPOTrainer:
         if restarts and cfg.restart_coef:  # how often a follower stood stuck, and how far the actor is from the law there
             out["restart_loss"] = float(np.mean(restarts))
             out["stuck_fraction"] = float(buf["stuck"].mean())
+        elif restarts and cfg.shield_teacher_coef:  # how often a follower was threatened, the actor's distance there
+            out["shield_teacher_loss"] = float(np.mean(restarts))
+            out["shield_teacher_fraction"] = float(buf["stuck"].mean())
         elif restarts:  # how often a follower was parking, and how far the actor is from the teacher there
             out["park_teacher_loss"] = float(np.mean(restarts))
             out["park_teacher_fraction"] = float(buf["stuck"].mean())

@@ -37,10 +37,13 @@ def mean_bound_penalty(mu: torch.Tensor, bound: float = 1.0) -> torch.Tensor:
     return torch.relu(mu.abs() - bound).pow(2).mean()
 
 
-def masked_imitation_loss(mu: torch.Tensor, label: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Sum over the marked samples of ||mu - label||^2 (the last axis), over their number; 0 (with a
-    gradient of 0) where ``mask`` marks none. ``mu``, ``label`` (..., A); ``mask`` (...) of 0 / 1."""
-    sq = (mu - label).pow(2).sum(-1)
+def masked_imitation_loss(mu: torch.Tensor, label: torch.Tensor, mask: torch.Tensor,
+                          weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Sum over the marked samples of ||mu - label||^2 (the last axis; with ``weights`` (A,), each
+    component's square times its weight), over their number; 0 (with a gradient of 0) where ``mask``
+    marks none. ``mu``, ``label`` (..., A); ``mask`` (...) of 0 / 1."""
+    sq = (mu - label).pow(2)
+    sq = (sq * weights).sum(-1) if weights is not None else sq.sum(-1)
     return (sq * mask).sum() / mask.sum().clamp(min=1.0)
 
 
