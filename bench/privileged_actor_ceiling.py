@@ -1,6 +1,6 @@
 """What perfect perception of the circles would buy the learned followers: a diagnostic, not a policy.
 
-    python bench/privileged_actor_ceiling.py --out out/priv --steps 1600000 [--control] [--seed 0]
+    python bench/privileged_actor_ceiling.py --out out/priv --steps 1600000 [--control] [--seed 0] [--shield-teacher W]
     python bench/privileged_actor_ceiling.py --evaluate out/priv/actor.pt [--privileged] \\
         --obstacles 5,10 --episodes 2000 --eval-seed 2000000 [--json out.json]
 
@@ -78,12 +78,13 @@ class PrivilegedTask:
         return self._with(obs), rew, term, trunc, info
 
 
-def stage_config(steps: int, seed: int, obstacles: int = 10) -> mappo.MAPPOConfig:
-    """The shipped sixth stage's recipe (its sidecar's ``reproduce``), ``steps`` long."""
+def stage_config(steps: int, seed: int, obstacles: int = 10, shield_teacher: float = 0.0) -> mappo.MAPPOConfig:
+    """The shipped sixth stage's recipe (its sidecar's ``reproduce``), ``steps`` long; ``shield_teacher``:
+    ``train followers --shield-teacher``'s weight (0: off, the recipe)."""
     cfg = mappo.MAPPOConfig(n_followers=6, critic="mha", leader="gppo", n_dynamic_obstacles=obstacles, n_envs=64,
                             total_steps=steps, seed=seed, actor_lr=1.5e-4, critic_lr=1.5e-4, gamma=0.99,
                             bootstrap_timeouts=True, gather_fraction=0.25, park_error=1.0, park_speed=0.2,
-                            pretrain_iterations=0)
+                            pretrain_iterations=0, shield_teacher_coef=shield_teacher)
     cfg.reward_overrides = {**cfg.reward_overrides, "success_reward": 1000.0}
     return cfg
 
@@ -112,7 +113,7 @@ def train(args) -> Path:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     privileged = not args.control
-    trainer = make_trainer(stage_config(args.steps, args.seed), privileged)
+    trainer = make_trainer(stage_config(args.steps, args.seed, shield_teacher=args.shield_teacher), privileged)
     ckpt = out / "actor.pt"
     if args.resume and ckpt.with_suffix(".train_state.pt").exists():
         trainer.resume(str(ckpt))
@@ -184,6 +185,9 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-seed", type=int, default=2_000_000, help="the first evaluation episode's seed")
     ap.add_argument("--control", action="store_true", help="train on the 36 features alone (the control run)")
     ap.add_argument("--resume", action="store_true", help="go on from --out's checkpoint")
+    ap.add_argument("--shield-teacher", type=float, default=0.0, metavar="W",
+                    help="training: train followers --shield-teacher's weight (speed labels from the true states "
+                         "where a straight run would hit a circle soon; 0: off)")
     ap.add_argument("--evaluate", metavar="MODEL", help="evaluate MODEL instead of training")
     ap.add_argument("--privileged", action="store_true", help="with --evaluate: the model takes the 68 inputs")
     ap.add_argument("--obstacles", default="5,10")
