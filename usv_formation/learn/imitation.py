@@ -20,6 +20,11 @@ probability beta_k = 0.5^k (per environment and step) and the current actor othe
 every visited observation with the teacher's command, and fits the actor's Gaussian mean to all
 labels so far (mean squared error in the normalised action space, through the GRU on chunks
 of ``seq_len`` steps).
+
+The masked teachers below add an imitation loss during MAPPO on some states only. The
+:class:`RestartTeacher` and :class:`ParkTeacher` read the senses too. The :class:`ShieldTeacher`
+reads the world's true states, as the rewards and the training critic do; its labels shape the
+actor in training only, and the actor still acts on its own features.
 """
 
 from __future__ import annotations

@@ -227,7 +227,7 @@ class MAPPOTrainer:
         self.pretrain_losses: list[float] = []
         self.opt = torch.optim.Adam([{"params": self.model.actor.parameters(), "lr": cfg.actor_lr},
                                      {"params": self.model.critic.parameters(), "lr": cfg.critic_lr}], eps=1e-5)
-        self.imitation_teacher = None  # RestartTeacher or ParkTeacher: the labels of the masked imitation loss
+        self.imitation_teacher = None  # RestartTeacher, ParkTeacher or ShieldTeacher: the masked imitation loss's labels
         if cfg.restart_coef > 0:
             from .imitation import RestartTeacher
 
