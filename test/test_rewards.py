@@ -131,3 +131,25 @@ def test_collision_course_penalty_against_hand_worked_passes():
     np.testing.assert_allclose(rw.collision_course_penalty([[[0.0, 0.0]]], [[[0.0, 0.0]]], [[0.0]], hull, p), [0.0])
     with pytest.raises(ParameterError, match="collision_course_horizon must be a finite number > 0 s, got 0"):
         replace(FP, collision_course_horizon=0)
+
+
+def test_fellow_proximity_penalty_hand_values():
+    from dataclasses import replace
+
+    from usv_formation.core.rewards import FollowerRewardParams, fellow_proximity_penalty
+
+    p = replace(FollowerRewardParams(), fellow_clearance=6.0, fellow_weight=5.0)
+    r = 2.425
+    # leader at 0; follower 1 at 7.85 m from it (rims 3 m apart), follower 2 100 m off everything
+    pos = np.array([[0.0, 0.0], [7.85, 0.0], [0.0, 100.0]])
+    out = fellow_proximity_penalty(pos, r, p)
+    np.testing.assert_allclose(out, [-5.0 * (6.0 - 3.0) / 6.0, 0.0])
+    # touching hulls cost the whole weight, and not more when they overlap
+    pos[1] = [3.0, 0.0]
+    np.testing.assert_allclose(fellow_proximity_penalty(pos, r, p), [-5.0, 0.0])
+    # batched over environments
+    assert fellow_proximity_penalty(np.stack([pos, pos]), r, p).shape == (2, 2)
+    with pytest.raises(ParameterError, match="fellow_weight"):
+        replace(FollowerRewardParams(), fellow_weight=1.0)  # no clearance
+    with pytest.raises(ParameterError, match="fellow_clearance"):
+        replace(FollowerRewardParams(), fellow_clearance=-1.0)

@@ -333,3 +333,28 @@ def test_the_collision_course_penalty_is_off_by_default_and_added_when_on():
         np.testing.assert_allclose(r1 - r0, want, atol=1e-9)
         seen = min(seen, want.min())
     assert seen < 0.0  # the arena's crossers did put a follower on a collision course
+
+
+def test_the_fellow_proximity_penalty_is_off_by_default_and_added_when_on():
+    """``fellow_weight`` (ours, 0 by default): two identical runs differ only by the term, the reward
+    function's value on the vessels' true positions; followers sent at full speed across the ring meet."""
+    from dataclasses import replace
+
+    from usv_formation.core.rewards import fellow_proximity_penalty, load_reward_params
+
+    rp = load_reward_params()[1]
+    on = replace(rp, fellow_weight=2.0, fellow_clearance=15.0)
+    tasks = [FormationTask("random_arena", 3, seed=78, auto_reset=False, reward_params=p) for p in (rp, on)]
+    cmd = np.zeros((3, 6, 2))
+    cmd[..., 1] = 5.0
+    cmd[..., 0] = 0.3  # full speed, turning to port: the ring's hulls close on one another
+    seen = 0.0
+    for _ in range(30):
+        (_, r0, *_, info0), (_, r1, *_, info1) = (t.step(cmd) for t in tasks)
+        assert "fellow_proximity" not in info0["reward_terms"]
+        w = tasks[1].world
+        want = fellow_proximity_penalty(w.vessels.eta[..., :2], w.fp.vessel_radius, on)
+        np.testing.assert_allclose(info1["reward_terms"]["fellow_proximity"], want)
+        np.testing.assert_allclose(r1 - r0, want, atol=1e-9)
+        seen = min(seen, want.min())
+    assert seen < 0.0  # some hull came within 15 m of another

@@ -198,6 +198,9 @@ def _cmd_train(args) -> int:
                                     ("--collision-course-horizon", args.collision_course_horizon, False)):
             if not (value < float("inf") and (value >= 0.0 if low_ok else value > 0.0)):
                 raise ValueError(f"argument {flag}: {value}: must be a number {'>=' if low_ok else '>'} 0")
+        if args.fellow_weight:  # ours, not the paper's (core.rewards.fellow_proximity_penalty)
+            cfg.reward_overrides = {**cfg.reward_overrides, "fellow_weight": args.fellow_weight,
+                                    "fellow_clearance": args.fellow_clearance}
         if args.collision_course:  # ours, not the paper's (core.rewards.collision_course_penalty)
             cfg.reward_overrides = {**cfg.reward_overrides, "collision_course_weight": args.collision_course,
                                     "collision_course_horizon": args.collision_course_horizon}
@@ -504,6 +507,11 @@ def main(argv=None) -> int:
                         "--collision-course-horizon s, from the true states (ours; 0: off; docs/followers.md)")
     t.add_argument("--collision-course-horizon", type=float, default=10.0, metavar="S",
                    help="followers: the horizon of --collision-course, s")
+    t.add_argument("--fellow-weight", type=float, default=0.0, metavar="W",
+                   help="followers: a penalty of up to W a step for a hull within --fellow-clearance m (rim to rim) "
+                        "of another vessel of the formation (ours; 0: off; eq. 22 counts obstacles only)")
+    t.add_argument("--fellow-clearance", type=float, default=6.0, metavar="M",
+                   help="followers: with --fellow-weight, the gap in m below which the penalty grows")
     t.add_argument("--success-hold", type=float, default=0.0,
                    help="followers: seconds the formation must stay formed before a training episode ends as a "
                         "success (0: the moment it forms, as evaluation counts it)")

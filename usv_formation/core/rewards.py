@@ -90,11 +90,23 @@ class FollowerRewardParams:
     collision_course_weight: float = 0.0
     collision_course_horizon: float = 10.0  # s
     collision_course_margin: float = 1.0  # m beyond the hull radius
+    # ours, off (0): a penalty for a hull within fellow_clearance m (rim to rim) of another vessel of
+    # the formation. Eq. 22 counts obstacles only (d_m is not to the fellows), so nothing but the
+    # collision itself keeps a follower off its fellows; every try that made stopped followers move
+    # again traded their timeouts for follower-follower collisions (docs/followers.md)
+    fellow_clearance: float = 0.0  # m
+    fellow_weight: float = 0.0
 
     def __post_init__(self):
         if not (math.isfinite(self.collision_course_horizon) and self.collision_course_horizon > 0.0):
             raise ParameterError(f"collision_course_horizon must be a finite number > 0 s, got "
                                  f"{self.collision_course_horizon!r}")
+        for name in ("fellow_clearance", "fellow_weight"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ParameterError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.fellow_weight > 0.0 and not self.fellow_clearance > 0.0:
+            raise ParameterError(f"fellow_weight {self.fellow_weight!r} needs fellow_clearance > 0 m")
         if not (math.isfinite(self.collision_course_weight) and self.collision_course_weight >= 0.0):
             raise ParameterError(f"collision_course_weight must be a finite number >= 0, got "
                                  f"{self.collision_course_weight!r}")
@@ -220,6 +232,19 @@ def collision_course_penalty(rel_pos, rel_vel, radius, hull_radius: float, p: Fo
     severity = np.clip((reach - d) / reach, 0.0, 1.0) * (1.0 - t / T)
     severity = np.where(radius > 0.0, severity, 0.0)
     return -p.collision_course_weight * severity.max(axis=-1, initial=0.0)
+
+
+def fellow_proximity_penalty(positions, hull_radius: float, p: FollowerRewardParams) -> np.ndarray:
+    """Ours (off unless ``p.fellow_weight`` > 0): ``-w * clip((c - g) / c, 0, 1)`` per follower, with
+    g the rim gap of its hull to the nearest other vessel of the formation (leader or fellow) and c
+    ``fellow_clearance``. ``positions`` (..., V, 2): the vessels, the leader first. Returns (..., V - 1)."""
+    pos = np.asarray(positions, dtype=float)
+    V = pos.shape[-2]
+    d = np.linalg.norm(pos[..., 1:, None, :] - pos[..., None, :, :], axis=-1) - 2.0 * hull_radius  # (..., F, V)
+    d[..., np.arange(V - 1), np.arange(1, V)] = np.inf  # not to itself
+    gap = d.min(axis=-1)
+    c = float(p.fellow_clearance)
+    return -p.fellow_weight * np.clip((c - gap) / c, 0.0, 1.0)
 
 
 def follower_reward(e_f, v_new, v, d_m, collided, p: FollowerRewardParams):

@@ -40,8 +40,8 @@ from .guidance import LOSLeader, wrap_angle
 from .observations import FOLLOWER_OBS, LEADER_OBS, FollowerFeatureConfig, FollowerObservation, leader_features
 from .params import check_finite_array
 from .critic_state import circle_features
-from .rewards import (FollowerRewardParams, LeaderRewardParams, collision_course_penalty, follower_reward, leader_reward,
-                      load_reward_params)
+from .rewards import (FollowerRewardParams, LeaderRewardParams, collision_course_penalty, fellow_proximity_penalty,
+                      follower_reward, leader_reward, load_reward_params)
 from .scenario import Scenario, load_scenario
 from .senses import follower_senses, leader_senses
 from .world import World
@@ -273,6 +273,10 @@ class FormationTask(_Task):
             course = collision_course_penalty(rel_pos, rel_vel, w.circles[:, None, :, 2], w.fp.vessel_radius, self.rp)
             reward = reward + course
             parts["collision_course"] = course
+        if self.rp.fellow_weight:  # ours, 0 by default (core.rewards.fellow_proximity_penalty)
+            fellow = fellow_proximity_penalty(w.vessels.eta[..., :2], w.fp.vessel_radius, self.rp)
+            reward = reward + fellow
+            parts["fellow_proximity"] = fellow
         if self.rp.success_reward:  # ours, 0 by default (core.rewards.FollowerRewardParams)
             bonus = np.where(success, self.rp.success_reward, 0.0)[:, None]
             reward = reward + bonus
