@@ -31,14 +31,13 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from types import SimpleNamespace
-
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from usv_formation.core import formation as fm  # noqa: E402
-from usv_formation.learn.evaluate import FOLLOWER_POLICIES, failure_shares, run_formation_episodes  # noqa: E402
+from usv_formation.learn.evaluate import (  # noqa: E402
+    FOLLOWER_POLICIES, failure_shares, formation_evaluation, run_formation_episodes)
 
 STUCK_SPEED = 0.2  # m/s: "stopped", as the park's speed
 
@@ -108,20 +107,16 @@ class StuckMemoryReset:
 def run(policy: str, model: str | None, n_followers: int, obstacles: int, episodes: int, seed: int,
         near_m: float, from_s: float, reset_stuck_memory: float | None) -> dict:
     from usv_formation.core.rewards import load_reward_params
-    from usv_formation.learn.mappo import make_formation_task
-    from usv_formation.policies import FOLLOWER_POLICIES as REGISTRY, FollowerContext
-    from usv_formation.policies.engine import EngineFollowers
 
-    cfg = SimpleNamespace(reward_overrides={}, scenario="random_arena", n_dynamic_obstacles=obstacles, layout="ring",
-                          n_followers=n_followers, spacing=20.0, leader="gppo", leader_model="", gather_fraction=0.0,
-                          park_error=None, park_speed=None, park_at_goal=False, arena_overrides={})
-    task = make_formation_task(cfg, episodes, seed, auto_reset=False, observations=False)
-    task.reset(seeds=seed + np.arange(episodes))
-    w = task.world
+    if model is None and policy in ("mha_mappo", "mappo"):
+        from usv_formation.policies.checkpoints import shipped_follower_model
+
+        model = str(shipped_follower_model(n_followers, policy))
+    task, follow = formation_evaluation(policy, model=model, n_followers=n_followers, obstacles=obstacles,
+                                        episodes=episodes, seed=seed)
+    w, pol = task.world, follow.policy
     swept = ring_swept(w, near_m, from_s)
     clear = ring_clear_moment(w, w.max_speed)  # the speed command's top, 5 m/s
-    pol = REGISTRY.get(policy)(FollowerContext.from_world(w), episodes, **({"model": model} if model else {}))
-    follow = EngineFollowers(pol, w)
     reset = None
     if reset_stuck_memory is not None:
         if not hasattr(pol, "net"):

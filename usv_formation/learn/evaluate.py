@@ -191,6 +191,44 @@ def run_formation_episodes(task, act, obs, seed: int, slow_speed: float = 0.5, o
             "episode_steps": steps.tolist(), "failures": failures}
 
 
+def formation_evaluation(policy: str, *, model: str | None = None, n_followers: int = 6, obstacles: int = 10,
+                         episodes: int = 500, seed: int = 10_000, leader: str = "gppo", leader_model: str | None = None,
+                         layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena",
+                         baseline_params=None, disturbance: str | None = None, policy_options: dict | None = None,
+                         gather_fraction: float = 0.0, park_error: float | None = None, park_speed: float | None = None,
+                         park_at_goal: bool = False, arena: dict | None = None):
+    """:func:`evaluate_followers`' episodes before they run: the formation task, reset with episode k
+    on seed + k, and the followers' driver (:class:`~usv_formation.policies.engine.EngineFollowers`:
+    the registered ``policy``, acting on the senses). The arguments are evaluate_followers'; a
+    diagnostic that must look at the episodes' draws or reach into the policy starts here and runs
+    them with :func:`run_formation_episodes`."""
+    from types import SimpleNamespace
+
+    from ..policies import FOLLOWER_POLICIES as REGISTRY, FollowerContext
+    from ..policies.engine import EngineFollowers
+    from .mappo import make_formation_task
+
+    if policy not in FOLLOWER_POLICIES:
+        raise ValueError(f"policy {policy!r} is unknown; allowed: {list(FOLLOWER_POLICIES)}")
+    cfg = SimpleNamespace(reward_overrides={}, scenario=scenario, n_dynamic_obstacles=obstacles, layout=layout,
+                          n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "",
+                          gather_fraction=float(gather_fraction), park_error=park_error, park_speed=park_speed,
+                          park_at_goal=bool(park_at_goal), arena_overrides=dict(arena or {}))
+    # every follower policy acts on the senses (as in its node): the task's own features would go unused
+    task = make_formation_task(cfg, episodes, seed, auto_reset=False, observations=False, disturbance=disturbance)
+    task.reset(seeds=seed + np.arange(episodes))
+    if policy in ("mha_mappo", "mappo") and not model:
+        raise ValueError(f"policy {policy!r} needs --model PATH (a .pt with its .json sidecar)")
+    options = {"model": model} if model else {}
+    options.update(policy_options or {})
+    if policy == "fapf" and baseline_params is not None:  # an FAPFParams (the tuning script's grid points)
+        options["params"] = baseline_params
+    # the policy the nodes run, on the senses the nodes receive
+    follow = EngineFollowers(REGISTRY.get(policy)(FollowerContext.from_world(task.world), episodes, **options),
+                             task.world)
+    return task, follow
+
+
 def evaluate_followers(policy: str, *, model: str | None = None, n_followers: int = 6, obstacles: int = 10,
                        episodes: int = 500, seed: int = 10_000, leader: str = "gppo", leader_model: str | None = None,
                        layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena",
@@ -221,30 +259,13 @@ def evaluate_followers(policy: str, *, model: str | None = None, n_followers: in
     ``on_step(world, ended)``: called after every step with the mask of the episodes that ended
     in it, before they are classified (the world still holds their last state); a diagnostic hook
     (``bench/follower_hits.py``)."""
-    from types import SimpleNamespace
-
-    from ..policies import FOLLOWER_POLICIES as REGISTRY, FollowerContext
-    from ..policies.engine import EngineFollowers
-    from .mappo import make_formation_task
-
-    if policy not in FOLLOWER_POLICIES:
-        raise ValueError(f"policy {policy!r} is unknown; allowed: {list(FOLLOWER_POLICIES)}")
-    cfg = SimpleNamespace(reward_overrides={}, scenario=scenario, n_dynamic_obstacles=obstacles, layout=layout,
-                          n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "",
-                          gather_fraction=float(gather_fraction), park_error=park_error, park_speed=park_speed,
-                          park_at_goal=bool(park_at_goal), arena_overrides=dict(arena or {}))
-    # every follower policy acts on the senses (as in its node): the task's own features would go unused
-    task = make_formation_task(cfg, episodes, seed, auto_reset=False, observations=False, disturbance=disturbance)
-    task.reset(seeds=seed + np.arange(episodes))
-    if policy in ("mha_mappo", "mappo") and not model:
-        raise ValueError(f"policy {policy!r} needs --model PATH (a .pt with its .json sidecar)")
-    options = {"model": model} if model else {}
-    options.update(policy_options or {})
-    if policy == "fapf" and baseline_params is not None:  # an FAPFParams (the tuning script's grid points)
-        options["params"] = baseline_params
-    # the policy the nodes run, on the senses the nodes receive
-    follow = EngineFollowers(REGISTRY.get(policy)(FollowerContext.from_world(task.world), episodes, **options),
-                             task.world)
+    task, follow = formation_evaluation(policy, model=model, n_followers=n_followers, obstacles=obstacles,
+                                        episodes=episodes, seed=seed, leader=leader, leader_model=leader_model,
+                                        layout=layout, spacing=spacing, scenario=scenario,
+                                        baseline_params=baseline_params, disturbance=disturbance,
+                                        policy_options=policy_options, gather_fraction=gather_fraction,
+                                        park_error=park_error, park_speed=park_speed, park_at_goal=park_at_goal,
+                                        arena=arena)
     return {"policy": policy, "model": model, "n_followers": n_followers, "leader": leader, "obstacles": obstacles,
             "episodes": episodes, "seed": seed,
             **run_formation_episodes(task, lambda _obs: follow(), None, seed, slow_speed, on_step)}
