@@ -700,7 +700,7 @@ def test_shield_teacher_coef_adds_its_loss_in_training_and_is_checked():
     tr = MAPPOTrainer(small_cfg(shield_teacher_coef=1.0, n_dynamic_obstacles=10))
     stats = tr.update(tr.collect())
     assert 0.0 <= stats["shield_teacher_fraction"] <= 1.0 and math.isfinite(stats["shield_teacher_loss"])
-    with pytest.raises(ValueError, match="excludes restart_coef"):
+    with pytest.raises(ValueError, match=r"restart_coef \(1.0\) and shield_teacher_coef \(1.0\) exclude each other"):
         small_cfg(shield_teacher_coef=1.0, restart_coef=1.0).validate()
     with pytest.raises(ValueError, match="shield_horizon"):
         small_cfg(shield_teacher_coef=1.0, shield_horizon=-1.0).validate()

@@ -82,6 +82,9 @@ class RestartTeacher:
     loss (ours, not the paper's)."""
 
     LABELS = ("law", "mpc")
+    #: MAPPO's update statistics: the loss, and the share of the follower states labelled
+    stat_names = ("restart_loss", "stuck_fraction")
+    dim_weights = None  # both action components weigh 1
 
     def __init__(self, world, stuck_speed: float = 0.3, max_error: float = 2.0,
                  rudder_limit: float | None = None, speed_limit: float | None = None, label: str = "law",
@@ -144,6 +147,8 @@ class ParkTeacher:
     labels to the actor's loss (ours, not the paper's)."""
 
     LAW = "law"
+    stat_names = ("park_teacher_loss", "park_teacher_fraction")  # as RestartTeacher's
+    dim_weights = None
 
     def __init__(self, world, model, student_features: str, radius: float = 10.0,
                  rudder_limit: float | None = None, speed_limit: float | None = None, clearance: float = 0.0):
@@ -220,6 +225,7 @@ class ShieldTeacher:
     loss (ours, not the paper's)."""
 
     dim_weights = (0.0, 1.0)  # rudder, speed in the unit action box
+    stat_names = ("shield_teacher_loss", "shield_teacher_fraction")  # as RestartTeacher's
 
     def __init__(self, world, horizon: float = 5.0, margin: float = 1.0, speeds=(0.0, 1.0, 2.0, 3.0, 4.0, 5.0),
                  dt: float = 0.5, speed_limit: float | None = None):

@@ -36,6 +36,10 @@ from .training import (PPOConfig, load_training_state, recent_episodes, save_tra
                        train_loop)
 
 
+#: the weights of the masked imitation losses (one teacher at a time: they share one label buffer)
+IMITATION_COEFS = ("restart_coef", "park_teacher_coef", "shield_teacher_coef")
+
+
 @dataclass
 class MAPPOConfig(PPOConfig):
     n_followers: int = 6
@@ -126,12 +130,9 @@ class MAPPOConfig(PPOConfig):
             raise ValueError(f"park_teacher_clearance must be a finite number >= 0 m, got {self.park_teacher_clearance!r}")
         if self.park_teacher_coef > 0 and not self.park_teacher:
             raise ValueError(f"park_teacher_coef {self.park_teacher_coef!r} needs park_teacher (a follower model's path)")
-        if self.park_teacher_coef > 0 and self.restart_coef > 0:
-            raise ValueError(f"park_teacher_coef ({self.park_teacher_coef!r}) and restart_coef ({self.restart_coef!r}) "
-                             "exclude each other: both label the same imitation buffer")
-        if self.shield_teacher_coef > 0 and (self.park_teacher_coef > 0 or self.restart_coef > 0):
-            raise ValueError(f"shield_teacher_coef ({self.shield_teacher_coef!r}) excludes restart_coef and "
-                             "park_teacher_coef: all three label the same imitation buffer")
+        teachers = [f"{name} ({getattr(self, name)!r})" for name in IMITATION_COEFS if getattr(self, name) > 0]
+        if len(teachers) > 1:
+            raise ValueError(f"{' and '.join(teachers)} exclude each other: they label the same imitation buffer")
         if not (math.isfinite(self.shield_horizon) and self.shield_horizon > 0.0):
             raise ValueError(f"shield_horizon must be a finite number > 0 s, got {self.shield_horizon!r}")
         if self.park_at_goal and not self.park_error > 0:
@@ -374,9 +375,9 @@ class MAPPOTrainer:
         data = {k: sequence_chunks(v, L) for k, v in buf.items()}
         n_seq = n_chunk * E
         stats, restarts = [], []
-        imitation_coef = cfg.restart_coef or cfg.park_teacher_coef or cfg.shield_teacher_coef  # exclusive (validate)
-        dim_weights = getattr(self.imitation_teacher, "dim_weights", None)
-        dim_weights = torch.tensor(dim_weights) if dim_weights is not None else None
+        teacher = self.imitation_teacher
+        imitation_coef = max(getattr(cfg, name) for name in IMITATION_COEFS)  # at most one is set (validate)
+        dim_weights = None if teacher is None or teacher.dim_weights is None else torch.tensor(teacher.dim_weights)
         for _ in range(cfg.epochs):
             perm = torch.randperm(n_seq)
             for mb in perm.chunk(cfg.minibatches):
@@ -413,15 +414,10 @@ class MAPPOTrainer:
                               ((ratio - 1).abs() > cfg.clip).float().mean().item()))
         pl, vl, en, cf = np.mean(stats, axis=0)
         out = {"policy_loss": pl, "value_loss": vl, "entropy": en, "clip_fraction": cf}
-        if restarts and cfg.restart_coef:  # how often a follower stood stuck, and how far the actor is from the law there
-            out["restart_loss"] = float(np.mean(restarts))
-            out["stuck_fraction"] = float(buf["stuck"].mean())
-        elif restarts and cfg.shield_teacher_coef:  # how often a follower was threatened, the actor's distance there
-            out["shield_teacher_loss"] = float(np.mean(restarts))
-            out["shield_teacher_fraction"] = float(buf["stuck"].mean())
-        elif restarts:  # how often a follower was parking, and how far the actor is from the teacher there
-            out["park_teacher_loss"] = float(np.mean(restarts))
-            out["park_teacher_fraction"] = float(buf["stuck"].mean())
+        if restarts:  # how far the actor is from the teacher's labels, and how often the teacher labelled
+            loss_name, fraction_name = teacher.stat_names
+            out[loss_name] = float(np.mean(restarts))
+            out[fraction_name] = float(buf["stuck"].mean())
         return out
 
     # ------------------------------------------------------------------ loop
