@@ -1,7 +1,7 @@
 """A scripted way back into the place, and a speed shield, over the learned followers (a probe).
 
     python bench/reform_probe.py [--model M] --obstacles 5,10 --episodes 1000 --seed 910000 \\
-        [--reform [--stuck-s 10] [--fellow-shield S]] [--shield S [--shield-fellows]] [--duration 300] \\
+        [--reform [--reform-by law|mpc] [--stuck-s 10] [--fellow-shield S]] [--shield S [--shield-fellows]] [--duration 300] \\
         [--json out.json]
 
 A diagnostic, no policy of the package and no node runs it. It asks how far the two halves of
@@ -23,7 +23,11 @@ that stops the hull there, else hold the heading until it does; its park from an
 one of 0, 1, ..., 5 m/s that keeps the widest gap to the fellows where its straight run would
 come within 1 m of one inside S s (the fellows run straight on at their shared velocities); and
 it hands back to the learned command for the steps in which a lidar return that no fellow
-explains is nearer than ``--hazard-m``.
+explains is nearer than ``--hazard-m``. ``--reform-by mpc`` takes the ``mpc`` follower's whole
+plan instead of its nominal law (:class:`usv_formation.policies.mpc.MPCFollowerPolicy`: 36
+modifications of the law run 10 s through the vessel model, the fellows at their shared states,
+the discs of the present scan at rest: a planner fresh at each step, as the restart teacher's
+``--restart-label mpc``), the same guards on top.
 
 ``--shield S`` (:func:`speed_shield`, from the **true** states: the circles' positions and
 velocities, which no follower senses). Where the follower run straight on at its commanded speed
@@ -146,7 +150,9 @@ def fellow_speed_shield(senses, speed, horizon_s: float, dt: float = 0.5, margin
 
 
 def run(args, obstacles: int) -> dict:
+    from usv_formation.policies import FollowerContext
     from usv_formation.policies.checkpoints import shipped_follower_model
+    from usv_formation.policies.mpc import MPCFollowerPolicy
 
     model = args.model or str(shipped_follower_model(6, "mha_mappo"))
     task, follow = formation_evaluation("mha_mappo", model=model, n_followers=6, obstacles=obstacles,
@@ -161,6 +167,7 @@ def run(args, obstacles: int) -> dict:
     last = {"blocked": np.zeros((E, F), dtype=bool), "shielded": np.zeros((E, F), dtype=bool)}
     late = []  # the followers out of their 2 m at each timeout
     pk = PlaceKeeping()
+    mpc_ctx = FollowerContext.from_world(w)
     steering = replace(SteeringParams.from_world(w), heading_gain=pk.heading_gain, yaw_rate_gain=pk.yaw_rate_gain)
 
     def act(_obs):
@@ -179,6 +186,14 @@ def run(args, obstacles: int) -> dict:
             mode[~parked] = 0
             fellow_xy = s.fellow_eta[..., :2]
             rud, spd = reform_command(s.eta, s.nu, place, steering, pk)
+            rows = np.flatnonzero((mode > 0).any(axis=1))
+            if args.reform_by == "mpc" and rows.size:
+                sub = replace(s, t=s.t[rows], eta=s.eta[rows], nu=s.nu[rows], rudder=s.rudder[rows],
+                              ranges=s.ranges[rows], leader_eta=s.leader_eta[rows], leader_nu=s.leader_nu[rows],
+                              fellow_eta=s.fellow_eta[rows], fellow_nu=s.fellow_nu[rows])
+                planned = MPCFollowerPolicy(mpc_ctx, rows.size).act(sub)  # fresh: the present scan at rest
+                rud, spd = rud.copy(), spd.copy()
+                rud[rows], spd[rows] = planned[..., 0], planned[..., 1]
             ahead = fellow_ahead(pos, psi, fellow_xy, args.fellow_m)
             last["blocked"] = (mode > 0) & ahead
             spd = np.where(ahead, 0.0, spd)
@@ -233,6 +248,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=910000)
     ap.add_argument("--reform", action="store_true")
     ap.add_argument("--stuck-s", type=float, default=10.0)
+    ap.add_argument("--reform-by", choices=("law", "mpc"), default="law",
+                    help="the way back: the place-keeping law, or the mpc follower's whole plan")
     ap.add_argument("--fellow-m", type=float, default=8.0)
     ap.add_argument("--hazard-m", type=float, default=15.0)
     ap.add_argument("--fellow-shield", type=float, default=0.0,
