@@ -134,19 +134,14 @@ def train(args) -> Path:
 @torch.no_grad()
 def evaluate(model: str, privileged: bool, obstacles: int, episodes: int, seed: int,
              duration: float | None = None) -> dict:
-    from types import SimpleNamespace
-
-    from usv_formation.learn.evaluate import failure_shares, run_formation_episodes
+    from usv_formation.learn.evaluate import failure_shares, formation_evaluation_task, run_formation_episodes
     from usv_formation.policies.networks import GaussianGRUActor
 
-    cfg = SimpleNamespace(reward_overrides={}, scenario="random_arena", n_dynamic_obstacles=obstacles, layout="ring",
-                          n_followers=6, spacing=20.0, leader="gppo", leader_model="", gather_fraction=0.0,
-                          park_error=None, park_speed=None, park_at_goal=False,
-                          arena_overrides={} if duration is None else {"duration": float(duration)})
-    task = mappo.make_formation_task(cfg, episodes, seed, auto_reset=False, observations=True)
+    task, obs = formation_evaluation_task(obstacles=obstacles, episodes=episodes, seed=seed, observations=True,
+                                          arena=None if duration is None else {"duration": float(duration)})
     if privileged:
         task = PrivilegedTask(task)
-    obs = task.reset(seeds=seed + np.arange(episodes))
+        obs = task._with(obs)  # the true circle features of the first step too
     state = torch.load(model, map_location="cpu", weights_only=True)
     n_obs = state["actor.trunk.encoder.0.weight"].shape[1]
     if n_obs != obs.shape[-1]:

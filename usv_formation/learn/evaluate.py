@@ -191,34 +191,56 @@ def run_formation_episodes(task, act, obs, seed: int, slow_speed: float = 0.5, o
             "episode_steps": steps.tolist(), "failures": failures}
 
 
+def formation_evaluation_task(*, n_followers: int = 6, obstacles: int = 10, episodes: int = 500, seed: int = 10_000,
+                              leader: str = "gppo", leader_model: str | None = None, layout: str = "ring",
+                              spacing: float = 20.0, scenario: str = "random_arena", disturbance: str | None = None,
+                              gather_fraction: float = 0.0, park_error: float | None = None,
+                              park_speed: float | None = None, park_at_goal: bool = False, arena: dict | None = None,
+                              observations: bool = False):
+    """:func:`evaluate_followers`' formation task before its episodes run, reset with episode k on
+    seed + k; the arguments are evaluate_followers'. ``observations``: the task also builds its
+    followers' features (for a diagnostic that drives an actor of its own on them; the registered
+    policies act on the senses, as in their nodes). Returns the task and its first observation
+    (None without ``observations``)."""
+    from types import SimpleNamespace
+
+    from .mappo import make_formation_task
+
+    cfg = SimpleNamespace(reward_overrides={}, scenario=scenario, n_dynamic_obstacles=obstacles, layout=layout,
+                          n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "",
+                          gather_fraction=float(gather_fraction), park_error=park_error, park_speed=park_speed,
+                          park_at_goal=bool(park_at_goal), arena_overrides=dict(arena or {}))
+    task = make_formation_task(cfg, episodes, seed, auto_reset=False, observations=observations,
+                               disturbance=disturbance)
+    obs = task.reset(seeds=seed + np.arange(episodes))
+    return task, (obs if observations else None)
+
+
 def formation_evaluation(policy: str, *, model: str | None = None, n_followers: int = 6, obstacles: int = 10,
                          episodes: int = 500, seed: int = 10_000, leader: str = "gppo", leader_model: str | None = None,
                          layout: str = "ring", spacing: float = 20.0, scenario: str = "random_arena",
                          baseline_params=None, disturbance: str | None = None, policy_options: dict | None = None,
                          gather_fraction: float = 0.0, park_error: float | None = None, park_speed: float | None = None,
                          park_at_goal: bool = False, arena: dict | None = None):
-    """:func:`evaluate_followers`' episodes before they run: the formation task, reset with episode k
-    on seed + k, and the followers' driver (:class:`~usv_formation.policies.engine.EngineFollowers`:
-    the registered ``policy``, acting on the senses). The arguments are evaluate_followers'; a
-    diagnostic that must look at the episodes' draws or reach into the policy starts here and runs
-    them with :func:`run_formation_episodes`."""
-    from types import SimpleNamespace
-
+    """:func:`evaluate_followers`' episodes before they run: the formation task
+    (:func:`formation_evaluation_task`) and the followers' driver
+    (:class:`~usv_formation.policies.engine.EngineFollowers`: the registered ``policy``, acting on
+    the senses). The arguments are evaluate_followers'; a diagnostic that must look at the
+    episodes' draws or reach into the policy starts here and runs them with
+    :func:`run_formation_episodes`."""
     from ..policies import FOLLOWER_POLICIES as REGISTRY, FollowerContext
     from ..policies.engine import EngineFollowers
-    from .mappo import make_formation_task
 
     if policy not in FOLLOWER_POLICIES:
         raise ValueError(f"policy {policy!r} is unknown; allowed: {list(FOLLOWER_POLICIES)}")
-    cfg = SimpleNamespace(reward_overrides={}, scenario=scenario, n_dynamic_obstacles=obstacles, layout=layout,
-                          n_followers=n_followers, spacing=spacing, leader=leader, leader_model=leader_model or "",
-                          gather_fraction=float(gather_fraction), park_error=park_error, park_speed=park_speed,
-                          park_at_goal=bool(park_at_goal), arena_overrides=dict(arena or {}))
-    # every follower policy acts on the senses (as in its node): the task's own features would go unused
-    task = make_formation_task(cfg, episodes, seed, auto_reset=False, observations=False, disturbance=disturbance)
-    task.reset(seeds=seed + np.arange(episodes))
     if policy in ("mha_mappo", "mappo") and not model:
         raise ValueError(f"policy {policy!r} needs --model PATH (a .pt with its .json sidecar)")
+    # every follower policy acts on the senses (as in its node): the task's own features would go unused
+    task, _ = formation_evaluation_task(n_followers=n_followers, obstacles=obstacles, episodes=episodes, seed=seed,
+                                        leader=leader, leader_model=leader_model, layout=layout, spacing=spacing,
+                                        scenario=scenario, disturbance=disturbance, gather_fraction=gather_fraction,
+                                        park_error=park_error, park_speed=park_speed, park_at_goal=park_at_goal,
+                                        arena=arena)
     options = {"model": model} if model else {}
     options.update(policy_options or {})
     if policy == "fapf" and baseline_params is not None:  # an FAPFParams (the tuning script's grid points)
