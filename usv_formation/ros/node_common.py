@@ -289,10 +289,19 @@ def spin_until(executor, done: Callable[[], bool], after_each: Callable[[], None
                timeout_s: float = SPIN_TIMEOUT_S) -> None:
     """``spin_once`` until ``done()`` or the context is shut down; ``after_each`` runs after every
     ``spin_once``. Raises what ``spin_once`` raises (ExternalShutdownException when the context
-    goes down during a wait, KeyboardInterrupt from rclpy's default SIGINT handling)."""
+    goes down during a wait or just before it, KeyboardInterrupt from rclpy's default SIGINT
+    handling)."""
     ctx = executor.context
     while not done() and ctx.ok():
-        executor.spin_once(timeout_sec=timeout_s)
+        try:
+            executor.spin_once(timeout_sec=timeout_s)
+        except Exception:
+            # a signal can shut the context down between the ok() above and the wait set that
+            # spin_once builds, which then fails with RCLError ("the given context is not valid"):
+            # that is the same shutdown, not an error of the node (seen once in CI, SIGINT)
+            if not ctx.ok():
+                raise ExternalShutdownException() from None
+            raise
         if after_each is not None:
             after_each()
 
