@@ -58,6 +58,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from usv_formation.core.guidance import PlaceKeeping, SteeringParams, heading_rudder, place_command  # noqa: E402
 from usv_formation.core.senses import BEAM_ANGLES, follower_senses  # noqa: E402
+from usv_formation.core.straight_run import EMPTY_DISC, straight_run_gaps  # noqa: E402
 from usv_formation.core.vessel import body_to_world, wrap_angle  # noqa: E402
 from usv_formation.learn.evaluate import failure_shares, formation_evaluation, run_formation_episodes  # noqa: E402
 
@@ -95,16 +96,13 @@ def unexplained_return(pos, psi, ranges, range_max, fellow_xy):
     return np.where(~near_fellow & (ranges < range_max - 1e-6), ranges, np.inf).min(-1)
 
 
-def straight_gaps(pos, heading, speeds, times, centres, vel, radii):
-    """Hull-rim gaps (..., K) m: the hull at ``pos`` (..., 2) run straight along ``heading``
-    (...) at each of ``speeds`` (..., K) for ``times`` (T,), against discs ``centres`` (..., C, 2)
-    moving at ``vel`` (..., C, 2) with ``radii`` (..., C) (-inf for an empty slot), the smallest over times and discs."""
-    u = np.stack([np.cos(heading), np.sin(heading)], -1)
-    run = speeds[..., :, None] * times  # (..., K, T) m along the heading
-    own = pos[..., None, None, :] + run[..., None] * u[..., None, None, :]  # (..., K, T, 2)
-    disc = centres[..., None, :, :] + vel[..., None, :, :] * times[:, None, None]  # (..., T, C, 2)
-    gap = np.linalg.norm(own[..., None, :] - disc[..., None, :, :, :], axis=-1) - radii[..., None, None, :] - HULL_R
-    return gap.min(axis=(-1, -2))
+SHIELD_SPEEDS = np.arange(6.0)  # m/s: the shields' candidate speeds, 0, 1, ..., 5
+
+
+def widest_gap_speed(gaps):
+    """The candidate of :data:`SHIELD_SPEEDS` whose straight run keeps the widest gap, from
+    ``gaps`` (..., len(SHIELD_SPEEDS)) (the first on a tie: the slower)."""
+    return SHIELD_SPEEDS[np.argmax(gaps, axis=-1)]
 
 
 def speed_shield(cmd, world, horizon_s: float, fellows: bool, margin_m: float = 1.0):
@@ -114,21 +112,20 @@ def speed_shield(cmd, world, horizon_s: float, fellows: bool, margin_m: float = 
     eta, vel = world.vessels.eta[:, 1:], world.obs["velocity"][:, 1:]
     pos, psi = eta[..., :2], eta[..., 2]
     E, F = psi.shape
-    speeds = np.concatenate([cmd[..., 1:2], np.broadcast_to(np.arange(6.0), (E, F, 6))], -1)
+    speeds = np.concatenate([cmd[..., 1:2], np.broadcast_to(SHIELD_SPEEDS, (E, F, SHIELD_SPEEDS.size))], -1)
     c = world.circles
-    radii = np.where(c[..., 2] > 0, c[..., 2], -np.inf)  # an empty slot never comes near
-    gap_c = straight_gaps(pos, psi, speeds, times, np.repeat(c[:, None, :, :2], F, 1),
-                          np.repeat(world.circle_vel[:, None], F, 1), np.repeat(radii[:, None], F, 1))
+    radii = np.where(c[..., 2] > 0, c[..., 2], EMPTY_DISC)
+    gap_c = straight_run_gaps(pos, psi, speeds, times, c[:, None, :, :2], world.circle_vel[:, None], radii[:, None], HULL_R)
     triggered = gap_c[..., 0] < margin_m
     score = gap_c[..., 1:]
     if fellows:
         others = np.array([[j for j in range(F) if j != i] for i in range(F)], dtype=int).reshape(F, F - 1)
-        gap_f = straight_gaps(pos, psi, speeds, times, pos[:, others], vel[:, others],
-                              np.full((E, F, F - 1), HULL_R))
+        gap_f = straight_run_gaps(pos, psi, speeds, times, pos[:, others], vel[:, others],
+                                  np.full((E, F, F - 1), HULL_R), HULL_R)
         triggered |= gap_f[..., 0] < margin_m
         score = np.minimum(score, gap_f[..., 1:])
     out = cmd.copy()
-    out[..., 1] = np.where(triggered, np.argmax(score, axis=-1).astype(float), cmd[..., 1])
+    out[..., 1] = np.where(triggered, widest_gap_speed(score), cmd[..., 1])
     return out, triggered
 
 
@@ -142,11 +139,11 @@ def fellow_speed_shield(senses, speed, horizon_s: float, dt: float = 0.5, margin
     times = np.arange(1, int(round(horizon_s / dt)) + 1) * dt
     pos, psi = s.eta[..., :2], s.eta[..., 2]
     f_vel = body_to_world(s.fellow_eta[..., 2], s.fellow_nu[..., :2])[..., :2]
-    speeds = np.concatenate([speed[..., None], np.broadcast_to(np.arange(6.0), (E, F, 6))], -1)
-    gap = straight_gaps(pos, psi, speeds, times, s.fellow_eta[..., :2], f_vel,
-                        np.full(s.fellow_eta.shape[:-1], HULL_R))
+    speeds = np.concatenate([speed[..., None], np.broadcast_to(SHIELD_SPEEDS, (E, F, SHIELD_SPEEDS.size))], -1)
+    gap = straight_run_gaps(pos, psi, speeds, times, s.fellow_eta[..., :2], f_vel,
+                            np.full(s.fellow_eta.shape[:-1], HULL_R), HULL_R)
     triggered = gap[..., 0] < margin_m
-    return np.where(triggered, np.argmax(gap[..., 1:], axis=-1).astype(float), speed), triggered
+    return np.where(triggered, widest_gap_speed(gap[..., 1:]), speed), triggered
 
 
 def run(args, obstacles: int) -> dict:

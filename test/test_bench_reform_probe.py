@@ -51,20 +51,9 @@ def test_the_nearest_unexplained_return_leaves_out_the_fellows():
     assert mod.unexplained_return(pos, psi, np.full(24, 60.0), 60.0, np.array([[12.0, 0.0]])) == math.inf
 
 
-def test_straight_run_gaps_by_hand():
-    # a hull at the origin heading +x; a still disc of radius 3 at (20, 0); 1 s of run
-    times = np.array([0.5, 1.0])
-    gaps = mod.straight_gaps(np.zeros(2), np.array(0.0), np.array([0.0, 4.0, 10.0]), times,
-                             np.array([[20.0, 0.0]]), np.zeros((1, 2)), np.array([3.0]))
-    # still: 20 - 3 - 2.425; 4 m/s for 1 s: 16 - 5.425; 10 m/s: 10 - 5.425
-    assert gaps == pytest.approx([14.575, 10.575, 4.575])
-    # a disc coming at 6 m/s meets the still hull at 1 s: 14 - 5.425
-    g = mod.straight_gaps(np.zeros(2), np.array(0.0), np.array([0.0]), times, np.array([[20.0, 0.0]]),
-                          np.array([[-6.0, 0.0]]), np.array([3.0]))
-    assert g == pytest.approx([8.575])
-    # an empty slot (radius -inf) never comes near
-    assert mod.straight_gaps(np.zeros(2), np.array(0.0), np.array([1.0]), times, np.array([[1.0, 0.0]]),
-                             np.zeros((1, 2)), np.array([-np.inf]))[0] == math.inf
+def test_widest_gap_speed_takes_the_widest_and_the_slower_on_a_tie():
+    gaps = np.array([[1.0, 3.0, 2.0, 3.0, 0.0, -1.0], [0.5, 0.5, 0.5, 0.5, 0.5, 0.5]])
+    assert list(mod.widest_gap_speed(gaps)) == [1.0, 0.0]
 
 
 class _World:

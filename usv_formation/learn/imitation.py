@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from ..core.senses import follower_senses
+from ..core.straight_run import EMPTY_DISC, straight_run_gaps
 from ..core.gym_env import unit_to_command
 from ..policies.base import FollowerContext
 from ..policies.mpc import MPCFollowerPolicy
@@ -243,24 +244,21 @@ class ShieldTeacher:
 
     def _gaps(self, world, speeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Smallest rim gaps over the horizon of each follower's straight run at ``speeds`` (E, F, S):
-        to the circles (E, F, S) and to the other vessels (E, F, S), m."""
+        to the circles (E, F, S) and to the other vessels (E, F, S), m
+        (:func:`~usv_formation.core.straight_run.straight_run_gaps`)."""
         eta = world.vessels.eta
-        E, V = eta.shape[:2]
-        heading = np.stack([np.cos(eta[:, 1:, 2]), np.sin(eta[:, 1:, 2])], axis=-1)  # (E, F, 2)
-        t = self.ts[None, None, None, :, None]  # (1, 1, 1, K, 1)
-        own = eta[:, 1:, None, None, :2] + speeds[..., None, None] * t * heading[:, :, None, None, :]  # (E, F, S, K, 2)
-        c = world.circles
-        centre = c[:, None, None, None, :, :2] + world.circle_vel[:, None, None, None] * t[..., None]  # (E,1,1,K,C,2)
-        d = np.linalg.norm(own[..., None, :] - centre, axis=-1) - c[:, None, None, None, :, 2] - self.radius
-        d = np.where(c[:, None, None, None, :, 2] > 0, d, np.inf)
-        circle_gap = d.min(axis=(-1, -2)) if c.shape[1] else np.full(own.shape[:3], np.inf)
+        V = eta.shape[1]
+        pos, psi = eta[:, 1:, :2], eta[:, 1:, 2]
+        c = world.circles  # (E, C, 3); radius 0: an empty slot
+        radii = np.where(c[..., 2] > 0, c[..., 2], EMPTY_DISC)
+        circle_gap = straight_run_gaps(pos, psi, speeds, self.ts, c[:, None, :, :2], world.circle_vel[:, None],
+                                       radii[:, None], self.radius)
+        # the other vessels (leader and fellows) run on at their map-frame velocities; follower i is vessel i + 1
+        others = np.array([[j for j in range(V) if j != i + 1] for i in range(V - 1)], dtype=int).reshape(V - 1, V - 1)
         vel = world.obs["velocity"]  # (E, V, 2) map frame
-        others = eta[:, None, None, None, :, :2] + vel[:, None, None, None] * t[..., None]  # (E,1,1,K,V,2)
-        dv = np.linalg.norm(own[..., None, :] - others, axis=-1) - 2.0 * self.radius  # (E, F, S, K, V)
-        self_mask = np.zeros((V - 1, V), dtype=bool)
-        self_mask[np.arange(V - 1), np.arange(1, V)] = True  # follower i is vessel i + 1
-        dv = np.where(self_mask[None, :, None, None, :], np.inf, dv)
-        return circle_gap, dv.min(axis=(-1, -2))
+        vessel_gap = straight_run_gaps(pos, psi, speeds, self.ts, eta[:, others, :2], vel[:, others],
+                                       np.full(others.shape, self.radius), self.radius)
+        return circle_gap, vessel_gap
 
     def labels(self, world, new_episode: np.ndarray | None = None, obs=None) -> tuple[np.ndarray, np.ndarray]:
         """``(threatened, label)``: (E, F) bool, and the label in the unit action box (E, F, 2): the
