@@ -41,7 +41,9 @@ it too); the rudder is left as it was.
 Reported: the success rate and :func:`usv_formation.learn.evaluate.failure_shares`, per
 obstacle count, how often each override acted, and the followers out of their 2 m when an
 episode timed out (how many; their median error; the shares with the leader home, taken over,
-stopped below 0.3 m/s, held by a fellow ahead, and under the shield at the last step).
+stopped below 0.3 m/s, held by a fellow ahead, and under the shield at the last step), and how
+each got late while the leader held at its goal (:class:`ArrivalHistory`: never back within 2 m,
+passed through its place, slid out of it while stopped, or left it under way).
 """
 
 from __future__ import annotations
@@ -210,18 +212,60 @@ def run(args, obstacles: int) -> dict:
             last["shielded"] = trig
         return cmd
 
+    history = ArrivalHistory(E, F)
+
     def on_step(world, ended):
+        lead_speed = world.obs["speed"][:, 0]
+        history.update(world.obs["follower_error"], world.obs["speed"][:, 1:],
+                       task.leader_reached & (lead_speed < PARKED_MPS))
         for e in np.flatnonzero(ended & (world.t >= world.scenario.duration - 1e-6)):
             err = world.obs["follower_error"][e]
             for i in np.flatnonzero(err > 2.0):
                 late.append({"leader_home": bool(task.leader_reached[e]), "error_m": float(err[i]),
                              "speed_mps": float(world.obs["speed"][e, 1 + i]), "mode": int(mode[e, i]),
-                             "blocked_by_fellow": bool(last["blocked"][e, i]), "shielded": bool(last["shielded"][e, i])})
+                             "blocked_by_fellow": bool(last["blocked"][e, i]), "shielded": bool(last["shielded"][e, i]),
+                             "how": history.how_late(e, i)})
 
     r = run_formation_episodes(task, act, None, args.seed, 0.5, on_step=on_step)
     return {"obstacles": obstacles, "success_rate": r["success_rate"],
             "failure_classes": failure_shares(r["failures"], args.episodes), "counts": counts,
             "late_followers": late_summary(late)}
+
+
+class ArrivalHistory:
+    """What each follower did with its place while the leader held at its goal (home, slower than
+    0.3 m/s), for telling apart the ways a follower ends a timeout out of its 2 m
+    (:meth:`how_late`):
+
+    - ``never_back``: not within d_e^2 = 2 m of its place at any step the leader held;
+    - ``passed_through``: within 2 m, but never slower than 0.3 m/s there: it ran through the place;
+    - ``slid_out``: parked in it (within 2 m, slower than 0.3 m/s) and slower than 0.3 m/s ever
+      since its last step within 2 m: it left while stopped, carried by the sway and yaw of its stop;
+    - ``left_under_way``: parked in it, and faster than 0.3 m/s at some step since it last was within 2 m."""
+
+    def __init__(self, n_envs: int, n_followers: int):
+        shape = (n_envs, n_followers)
+        self.was_in = np.zeros(shape, dtype=bool)
+        self.parked_in = np.zeros(shape, dtype=bool)
+        self.moved_since_in = np.zeros(shape, dtype=bool)
+
+    def update(self, error, speed, leader_held) -> None:
+        """One step: the followers' errors and speeds (E, F), whether the leader holds (E,)."""
+        held = np.broadcast_to(np.asarray(leader_held, dtype=bool)[:, None], error.shape)
+        within = held & (error < 2.0)
+        self.was_in |= within
+        self.parked_in |= within & (speed < PARKED_MPS)
+        self.moved_since_in = np.where(within, False, self.moved_since_in | (speed >= PARKED_MPS))
+
+    def how_late(self, env: int, follower: int) -> str:
+        if not self.was_in[env, follower]:
+            return "never_back"
+        if not self.parked_in[env, follower]:
+            return "passed_through"
+        return "left_under_way" if self.moved_since_in[env, follower] else "slid_out"
+
+
+LATE_KINDS = ("never_back", "passed_through", "slid_out", "left_under_way")
 
 
 def late_summary(late: list[dict]) -> dict:
@@ -234,7 +278,8 @@ def late_summary(late: list[dict]) -> dict:
             "taken_over": float(np.mean([x["mode"] > 0 for x in late])),
             "stopped": float(np.mean([x["speed_mps"] < 0.3 for x in late])),
             "blocked_by_fellow": float(np.mean([x["blocked_by_fellow"] for x in late])),
-            "shielded": float(np.mean([x["shielded"] for x in late]))}
+            "shielded": float(np.mean([x["shielded"] for x in late])),
+            "how": {k: float(np.mean([x["how"] == k for x in late])) for k in LATE_KINDS}}
 
 
 def main(argv=None) -> int:

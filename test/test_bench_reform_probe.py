@@ -96,3 +96,24 @@ def test_the_fellow_shield_holds_a_hull_off_a_fellow_in_its_way_from_the_shared_
     # 3 m/s for 5 s runs 15 m into the fellow; of 0..5 m/s, 0 keeps the widest gap (10 - 4.85 m)
     assert held.tolist() == [[True, False]]
     assert speed.tolist() == [[0.0, 3.0]]
+
+
+def test_arrival_history_tells_the_four_ways_apart():
+    # four followers of one episode, the leader holding from the second step on
+    h = mod.ArrivalHistory(1, 4)
+    steps = [  # (errors, speeds, leader held)
+        ([5.0, 1.0, 1.0, 1.0], [0.0, 0.1, 0.1, 0.1], False),  # before the hold: nothing counts
+        ([5.0, 1.5, 1.5, 1.5], [0.0, 2.0, 0.1, 0.1], True),   # 1 passes at 2 m/s; 2 and 3 parked
+        ([4.0, 3.0, 2.5, 3.0], [0.1, 1.5, 0.15, 1.0], True),  # 2 slides out at 0.15 m/s; 3 leaves at 1 m/s
+        ([4.0, 5.0, 3.0, 3.5], [0.0, 0.0, 0.0, 0.1], True),
+    ]
+    for err, speed, held in steps:
+        h.update(np.array([err]), np.array([speed]), np.array([held]))
+    assert [h.how_late(0, i) for i in range(4)] == ["never_back", "passed_through", "slid_out", "left_under_way"]
+
+
+def test_arrival_history_counts_nothing_before_the_leader_holds():
+    h = mod.ArrivalHistory(1, 1)
+    h.update(np.array([[0.5]]), np.array([[0.0]]), np.array([False]))
+    h.update(np.array([[3.0]]), np.array([[0.0]]), np.array([True]))
+    assert h.how_late(0, 0) == "never_back"
