@@ -224,7 +224,7 @@ def run(args, obstacles: int) -> dict:
                 late.append({"leader_home": bool(task.leader_reached[e]), "error_m": float(err[i]),
                              "speed_mps": float(world.obs["speed"][e, 1 + i]), "mode": int(mode[e, i]),
                              "blocked_by_fellow": bool(last["blocked"][e, i]), "shielded": bool(last["shielded"][e, i]),
-                             "how": history.how_late(e, i)})
+                             "how": history.how_late(e, i), "closest_held_m": float(history.closest_held[e, i])})
 
     r = run_formation_episodes(task, act, None, args.seed, 0.5, on_step=on_step)
     return {"obstacles": obstacles, "success_rate": r["success_rate"],
@@ -248,6 +248,7 @@ class ArrivalHistory:
         self.was_in = np.zeros(shape, dtype=bool)
         self.parked_in = np.zeros(shape, dtype=bool)
         self.moved_since_in = np.zeros(shape, dtype=bool)
+        self.closest_held = np.full(shape, np.inf)  # m: the follower's least error while the leader held
 
     def update(self, error, speed, leader_held) -> None:
         """One step: the followers' errors and speeds (E, F), whether the leader holds (E,)."""
@@ -256,6 +257,7 @@ class ArrivalHistory:
         self.was_in |= within
         self.parked_in |= within & (speed < PARKED_MPS)
         self.moved_since_in = np.where(within, False, self.moved_since_in | (speed >= PARKED_MPS))
+        self.closest_held = np.where(held, np.minimum(self.closest_held, error), self.closest_held)
 
     def how_late(self, env: int, follower: int) -> str:
         if not self.was_in[env, follower]:
@@ -279,7 +281,14 @@ def late_summary(late: list[dict]) -> dict:
             "stopped": float(np.mean([x["speed_mps"] < 0.3 for x in late])),
             "blocked_by_fellow": float(np.mean([x["blocked_by_fellow"] for x in late])),
             "shielded": float(np.mean([x["shielded"] for x in late])),
-            "how": {k: float(np.mean([x["how"] == k for x in late])) for k in LATE_KINDS}}
+            "how": {k: float(np.mean([x["how"] == k for x in late])) for k in LATE_KINDS},
+            # never back: how near it came while the leader held (inf: the leader never held)
+            "never_back_closest_m": _quartiles([x["closest_held_m"] for x in late if x["how"] == "never_back"])}
+
+
+def _quartiles(values) -> list | None:
+    v = np.asarray(values, dtype=float)
+    return [round(float(q), 2) for q in np.percentile(v, (25, 50, 75))] if v.size else None
 
 
 def main(argv=None) -> int:

@@ -110,10 +110,11 @@ def test_arrival_history_tells_the_four_ways_apart():
     for err, speed, held in steps:
         h.update(np.array([err]), np.array([speed]), np.array([held]))
     assert [h.how_late(0, i) for i in range(4)] == ["never_back", "passed_through", "slid_out", "left_under_way"]
+    assert list(h.closest_held[0]) == [4.0, 1.5, 1.5, 1.5]
 
 
 def test_arrival_history_counts_nothing_before_the_leader_holds():
     h = mod.ArrivalHistory(1, 1)
     h.update(np.array([[0.5]]), np.array([[0.0]]), np.array([False]))
     h.update(np.array([[3.0]]), np.array([[0.0]]), np.array([True]))
-    assert h.how_late(0, 0) == "never_back"
+    assert h.how_late(0, 0) == "never_back" and h.closest_held[0, 0] == 3.0
