@@ -147,6 +147,10 @@ class FollowerActorNet:
         self.n_envs = n_envs
         self.h = self.actor.initial_state(n_envs * self.n_followers).to(INFERENCE_DTYPE)
         self.start = torch.ones(n_envs * self.n_followers, dtype=INFERENCE_DTYPE)
+        # a diagnostic's draw from the actor's own Gaussian (bench/policy_noise_ceiling.py): None, as in
+        # evaluate and the nodes, acts on the mean; a generator samples mean + noise_scale x std, clamped
+        self.sampler: torch.Generator | None = None
+        self.noise_scale = 1.0
 
     def reset(self, env_mask=None) -> None:
         if env_mask is None:
@@ -159,7 +163,13 @@ class FollowerActorNet:
     def act_unit(self, obs: np.ndarray) -> np.ndarray:
         """``obs`` (E, N, 36 or 70: the checkpoint's feature set) -> normalised actions (E, N, 2)."""
         o = torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(-1, self.n_obs), dtype=INFERENCE_DTYPE)
-        a, self.h = self.actor.act_deterministic(o, self.h, self.start)
+        if self.sampler is None:
+            a, self.h = self.actor.act_deterministic(o, self.h, self.start)
+        else:
+            self.h = self.actor.trunk(o, self.h, self.start)
+            mu = self.actor.mu(self.h)
+            noise = torch.randn(mu.shape, generator=self.sampler, dtype=mu.dtype)
+            a = (mu + self.noise_scale * self.actor.log_std.exp() * noise).clamp(-1.0, 1.0)
         self.start = torch.zeros_like(self.start)
         return a.numpy().reshape(self.n_envs, self.n_followers, 2)
 
