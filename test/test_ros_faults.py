@@ -41,7 +41,11 @@ def test_killed_follower_is_counted_and_a_restarted_one_takes_over(processes, pr
     for i in (1, 3):
         _node(processes, f"f{i}", "usv_formation.ros.follower_node", follower_id=i, scenario=sc, policy="forca")
     sim = _node(processes, "sim", "usv_formation.ros.sim_node", scenario=sc, mode="lockstep", record=str(bag),
-                lockstep_timeout_s=0.3, dead_after_misses=3, dead_agent_policy="stop", max_steps=1_000_000)
+                lockstep_timeout_s=1.5, dead_after_misses=3, dead_agent_policy="stop", max_steps=1_000_000)
+    # (the deadline is wall-clock, which the OS does not promise to a live node: at 0.3 s, three
+    # misses in a row took a live follower stalled 0.9 s for dead, 1 try in 8 with two CPU-bound
+    # processes beside the test; a live follower now has to stall 4.5 s, the killed one is
+    # declared dead 4.5 s after its kill)
     # (episodes follow one another until max_steps, which is out of reach: the test ends the run
     # with SIGINT once the restarted node has answered long enough. A fixed max_steps raced the
     # restart: while follower 2 is dead the sim runs unhindered, and on a fast machine it used up

@@ -220,7 +220,9 @@ def test_lockstep_waits_for_all_and_matches_engine(processes, ns, make_agent):
 
 
 def test_dead_vessel_is_skipped_then_resumes(processes, ns, make_agent):
-    start_sim(processes, ns, seed=1, lockstep_timeout_s=0.3, dead_after_misses=2)
+    # a deadline the answering agents meet also on a loaded machine (they must show no miss, below);
+    # the muted follower is declared dead 2 s after it stops answering
+    start_sim(processes, ns, seed=1, lockstep_timeout_s=1.0, dead_after_misses=2)
     agent = make_agent()
     agent.spin_until(lambda: agent.status.get("total_steps", 0) >= 5, 20, "first steps")
     agent.muted.add("follower_1")
