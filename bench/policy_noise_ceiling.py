@@ -63,6 +63,7 @@ def summarise(outcomes: np.ndarray, kinds_of_mean: dict[int, str]) -> dict:
         "never_solved_mean_failure": dict(Counter(kinds_of_mean[int(e)] for e in never)),
         "solved_only_by_a_draw": int(len(only_drawn)),
         "solved_only_by_a_draw_mean_failure": dict(Counter(kinds_of_mean[int(e)] for e in only_drawn)),
+        "runs_solving_each_episode": solved.tolist(),  # episode k (seed + k): how many of the runs succeeded
     }
 
 

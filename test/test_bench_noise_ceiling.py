@@ -58,6 +58,7 @@ def test_summary_counts_the_never_solved_and_the_draws_rescues_by_the_means_fail
     assert s["success_draws"] == pytest.approx([0.4, 0.6])
     assert s["best_of_first_k"] == pytest.approx([0.4, 0.6, 0.8])
     assert s["runs_solving_an_episode_histogram"] == [1, 2, 1, 1]
+    assert s["runs_solving_each_episode"] == [3, 0, 1, 2, 1]
     assert s["never_solved"] == 1 and s["never_solved_mean_failure"] == {"timeout_unformed": 1}
     assert s["solved_only_by_a_draw"] == 2
     assert s["solved_only_by_a_draw_mean_failure"] == {"follower_follower": 1, "follower_obstacle_underway": 1}
