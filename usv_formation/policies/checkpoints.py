@@ -166,10 +166,9 @@ class FollowerActorNet:
         if self.sampler is None:
             a, self.h = self.actor.act_deterministic(o, self.h, self.start)
         else:
-            self.h = self.actor.trunk(o, self.h, self.start)
-            mu = self.actor.mu(self.h)
-            noise = torch.randn(mu.shape, generator=self.sampler, dtype=mu.dtype)
-            a = (mu + self.noise_scale * self.actor.log_std.exp() * noise).clamp(-1.0, 1.0)
+            dist, self.h = self.actor.step(o, self.h, self.start)
+            noise = torch.randn(dist.mean.shape, generator=self.sampler, dtype=dist.mean.dtype)
+            a = (dist.mean + self.noise_scale * dist.stddev * noise).clamp(-1.0, 1.0)
         self.start = torch.zeros_like(self.start)
         return a.numpy().reshape(self.n_envs, self.n_followers, 2)
 
