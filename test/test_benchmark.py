@@ -186,6 +186,28 @@ def test_resume_reuses_finished_cells_and_results_document(smoke, tmp_path):
         assert (doc.parent / link).exists(), link
 
 
+def test_write_results_keeps_the_hand_written_blocks(smoke, tmp_path, capsys):
+    """A regenerated docs/results.md keeps the blocks marked as kept where they stood, and refuses a
+    kept block that holds a section the run writes too."""
+    from usv_formation.analysis.kept_blocks import BEGIN, END
+
+    out, _ = smoke
+    doc = tmp_path / "results.md"
+    assert main(["benchmark", "--out", str(out), "--write-results", str(doc)]) == 0
+    fig9 = "## Fig. 9: success rate and navigation time against dynamic obstacles"
+    first = doc.read_text()
+    assert fig9 in first
+    note = f"{BEGIN}\nWhat Fig. 9 shows, written by hand.\n{END}\n\n"
+    doc.write_text(first.replace(fig9, note + fig9, 1))
+    assert main(["benchmark", "--out", str(out), "--write-results", str(doc)]) == 0
+    second = doc.read_text()
+    assert second == first.replace(fig9, note + fig9, 1)  # the note is back, once, and nothing else moved
+    ros = next(line for line in second.splitlines() if line.startswith("## Figs. 10-12"))
+    doc.write_text(second + f"\n{BEGIN}\n{ros}\nan old section\n{END}\n")
+    assert main(["benchmark", "--out", str(out), "--write-results", str(doc)]) == 2
+    assert f"holds the heading {ros!r}, which this run writes too" in capsys.readouterr().err
+
+
 def test_fig9_trained_models_are_those_of_this_run(smoke, tmp_path):
     out, _ = smoke
     (tmp_path / "copy").mkdir()  # the manifest (with the models' paths) in a folder of its own: the run's stays as it is

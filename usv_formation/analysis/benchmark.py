@@ -53,6 +53,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .kept_blocks import KeptBlockError, merge_kept, read_kept
+
 PARTS = ("fig7", "fig8", "fig9", "fig10", "fig11", "fig12")
 OBSTACLES = tuple(range(1, 11))
 FOLLOWER_COUNTS = (2, 3, 4, 6)
@@ -976,7 +978,8 @@ def ranking_markdown(out: str | Path, obstacles: int = 10) -> list[str]:
 
 def write_results(out: str | Path, results_md: str | Path) -> Path:
     """``docs/results.md`` from a benchmark folder: the figures are copied to
-    ``<results_md's folder>/figures/benchmark/`` and linked from there."""
+    ``<results_md's folder>/figures/benchmark/`` and linked from there. Blocks of the page before
+    marked as kept (``<!-- kept -->`` ... ``<!-- /kept -->``) are put back where they stood."""
     out, results_md = Path(out), Path(results_md)
     if not (out / "manifest.json").exists():
         raise BenchmarkError(f"--out {str(out)!r} holds no manifest.json: run `usv-formation benchmark --out {out}` first")
@@ -988,6 +991,12 @@ def write_results(out: str | Path, results_md: str | Path) -> Path:
         shutil.copyfile(png, dest)
     prefix = os.path.relpath(figs, results_md.parent) + "/"
     text = render_markdown(out, image_prefix=prefix, title="Results: the paper's comparisons (Figs. 7-12)")
+    if results_md.exists():  # the hand-written parts of the page before (analysis/kept_blocks.py)
+        try:
+            kept = read_kept(results_md.read_text(), str(results_md))
+            text = merge_kept(text, kept, str(results_md))
+        except KeptBlockError as exc:
+            raise BenchmarkError(str(exc)) from None
     results_md.parent.mkdir(parents=True, exist_ok=True)
-    results_md.write_text(text + "\n")
+    results_md.write_text(text.rstrip("\n") + "\n")
     return results_md
