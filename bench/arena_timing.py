@@ -18,11 +18,13 @@ issues are on the shipped arena; this says what the timing alone costs.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _json_out import write_json  # noqa: E402
 
 from usv_formation.learn.evaluate import FOLLOWER_POLICIES, evaluate_followers, failure_shares  # noqa: E402
 
@@ -75,9 +77,7 @@ def main(argv=None) -> int:
             print(f"| {lo:g}-{hi:g} | {n} | {args.episodes} | {r['success_rate']:.3f} | {r['collision_rate']:.3f} | "
                   f"{share.get('leader_collision', 0.0):.3f} | {follower_hit:.3f} | {share.get('follower_follower', 0.0):.3f} | "
                   f"{r['timeout_rate']:.3f} |", flush=True)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(rows, indent=2))
+    write_json(args.json, rows, indent=2)
     return 0
 
 

@@ -28,12 +28,14 @@ again. It asks whether what holds a stopped follower is its memory.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _json_out import write_json  # noqa: E402
 
 from usv_formation.core import formation as fm  # noqa: E402
 from usv_formation.learn.evaluate import (  # noqa: E402
@@ -187,9 +189,7 @@ def main(argv=None) -> int:
               + " | ".join(f"{row['failure_classes'].get(k, 0.0):.3f}" for k in kinds)
               + f" |  (a clear moment for the parked ring in {row['clear_moment_share']:.3f}; "
               f"memory resets {row['memory_resets']})", flush=True)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(rows, indent=2))
+    write_json(args.json, rows, indent=2)
     return 0
 
 

@@ -30,6 +30,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _json_out import write_json  # noqa: E402
 
 from usv_formation.learn.evaluate import FOLLOWER_POLICIES, evaluate_followers  # noqa: E402
 
@@ -175,9 +178,7 @@ def main(argv=None) -> int:
     out = {"args": vars(args), "success_rate": res["success_rate"],
            "hits_underway_classified": len(underway), "summary": summary(hits, args.episodes), "hits": hits}
     print(json.dumps(out["summary"], indent=1))
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1))
-        print(f"wrote {args.json}")
+    write_json(args.json, out, indent=1)
     return 0
 
 

@@ -22,7 +22,6 @@ architecture written to a temporary directory (the same cost per step).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -36,6 +35,9 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _json_out import write_json  # noqa: E402
 
 from usv_formation.core.tasks import FormationTask  # noqa: E402
 from usv_formation.core.vessel import VesselParams  # noqa: E402
@@ -157,9 +159,7 @@ def main() -> int:
 
         print(f"  {name:19s} step {f(r['step'])}\n{'':23s}observation {f(r['observation'])}, forward {f(r['forward'])}")
     print(f"  follower steps with lidar returns (ORCA neighbours): {100 * hits:.0f} %")
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(res, indent=2))
+    write_json(args.json, res, indent=2)
     if tmp is not None:
         tmp.cleanup()
     return 0

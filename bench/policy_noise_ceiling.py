@@ -21,7 +21,6 @@ no draw ever solves is out of the reach of the actor's neighbourhood.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections import Counter
 from pathlib import Path
@@ -29,6 +28,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _json_out import write_json  # noqa: E402
 
 from usv_formation.learn.evaluate import formation_evaluation, run_formation_episodes  # noqa: E402
 
@@ -112,9 +114,7 @@ def main(argv=None) -> int:
               f"{' '.join(f'{x:.3f}' for x in cell['best_of_first_k'])}); never solved "
               f"{cell['never_solved']} {cell['never_solved_mean_failure']}; only by a draw "
               f"{cell['solved_only_by_a_draw']} {cell['solved_only_by_a_draw_mean_failure']}", flush=True)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=1))
+    write_json(args.json, report, indent=1)
     return 0
 
 

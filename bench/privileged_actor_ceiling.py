@@ -30,7 +30,6 @@ is how the loop is checked.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -38,6 +37,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _json_out import write_json  # noqa: E402
 
 import torch  # noqa: E402
 
@@ -210,9 +212,7 @@ def main(argv=None) -> int:
               f"seeds {seed}+, {r['duration_s']:g} s)", flush=True)
         print("   failures (share of all episodes): " + ", ".join(f"{k} {v:.3f}" for k, v in r["failure_classes"].items())
               + f"; worst follower off its place at a timeout, median {r['timeout_worst_error_m_median']} m", flush=True)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(rows, indent=2))
+    write_json(args.json, rows, indent=2)
     return 0
 
 

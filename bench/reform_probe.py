@@ -49,7 +49,6 @@ passed through its place, slid out of it while stopped, or left it under way).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -57,6 +56,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _json_out import write_json  # noqa: E402
 
 from usv_formation.core.guidance import PlaceKeeping, SteeringParams, heading_rudder, place_command  # noqa: E402
 from usv_formation.core.senses import BEAM_ANGLES, follower_senses  # noqa: E402
@@ -325,9 +327,7 @@ def main(argv=None) -> int:
         fc = ", ".join(f"{k} {v:.3f}" for k, v in sorted(res["failure_classes"].items()))
         print(f"{n} obstacles: success {res['success_rate']:.3f}; {fc}; {res['counts']}; late followers "
               f"{res['late_followers']}", flush=True)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"args": vars(args), "results": results}, indent=1))
+    write_json(args.json, {"args": vars(args), "results": results}, indent=1)
     return 0
 
 

@@ -47,6 +47,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _json_out import write_json  # noqa: E402
+
 from _ros_procs import REPO, ProcessGroup, exit_on_sigterm, machine_info, ros_env  # noqa: E402
 
 
@@ -268,10 +270,7 @@ def run(args) -> int:
     wall = cpu.get("_wall_s") or 1.0
     print("  cpu share per process (cpu s / wall s): " + ", ".join(
         f"{n} {c / wall:.2f}" for n, c in cpu.items() if n != "_wall_s" and c is not None))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=2))
-        print("wrote", args.json)
+    write_json(args.json, result, indent=2)
     return 1 if "error" in result else 0
 
 

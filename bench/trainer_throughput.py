@@ -34,6 +34,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _json_out import write_json  # noqa: E402
+
 from _ros_procs import REPO, ProcessGroup, exit_on_sigterm, ros_env  # noqa: E402
 
 # a short random arena with two followers: on a 2-core machine, 4 sims + trainer still run
@@ -179,8 +181,7 @@ def main(argv=None) -> int:
         print(f"{n:>4}  {s['ros_transitions_per_s']:14.1f}  {s['inprocess_transitions_per_s']:12.0f}  "
               f"{s['ros_over_inprocess']:14.4f}  {rel:>11}")
     print(f"load average before {load[0]:.2f}, after {results['load_after'][0]:.2f} ({os.cpu_count()} CPUs)")
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=2, default=float))
+    write_json(args.json, results, indent=2, default=float)
     return 0
 
 

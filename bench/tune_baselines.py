@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import math
 import os
 import sys
@@ -39,6 +38,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _json_out import write_json  # noqa: E402
 
 from usv_formation.policies.apf import APFParams  # noqa: E402
 from usv_formation.policies.dwa import DWAParams  # noqa: E402
@@ -179,10 +181,7 @@ def main() -> int:
                "numba_threads": os.environ.get("NUMBA_NUM_THREADS")}
         for m in args.methods:
             out[m] = tune(m, args.episodes, args.obstacles, args.seed)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=1))
-        print(f"wrote {args.json}")
+    write_json(args.json, out, indent=1)
     return 0
 
 

@@ -21,7 +21,6 @@ Reported with the ratio typed / wire. Medians of 5 rounds of ``--repeats`` calls
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -30,6 +29,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _json_out import write_json  # noqa: E402
 
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
@@ -97,10 +99,7 @@ def main(argv=None) -> int:
         print(f"{name:22s} {r['typed_write_us']:12.1f} {r['wire_write_us']:11.1f} "
               f"{r['typed_write_us'] / r['wire_write_us']:6.1f}   {r['typed_read_us']:11.1f} "
               f"{r['wire_read_us']:10.1f} {r['typed_read_us'] / r['wire_read_us']:6.1f}")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=1))
-        print(f"wrote {args.json}")
+    write_json(args.json, out, indent=1)
     return 0
 
 
