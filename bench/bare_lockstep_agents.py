@@ -16,6 +16,13 @@ stamps: what is left is rclpy, the executor and Fast DDS. After ``--warmup`` rou
 *agents*: one node per vessel id given (one process for all of them, or one process per
 vessel); a node answers as soon as it holds both the scan and the odom of the same stamp.
 
+``--topology ours`` (both roles) gives the lockstep the topics of ours: the sim also publishes a
+``geometry_msgs/PoseStamped`` on ``leader/goal`` per round, before the rest; the leader waits for
+its goal, scan and odom of one stamp, and each follower also takes ``leader/odom`` and waits for
+its scan, its odom and the leader's odom of one stamp. That is 21 deliveries a round against
+the plain 14 (ours has 22: the benchmark's observer takes ``sim/status``), with the same trivial
+answer: the floor of our nodes' topic design, without their work.
+
 Vessel names follow the topic contract: id 0 is ``leader``, id i >= 1 is ``follower_<i>``.
 QoS on every topic: reliable, keep-last depth 10, volatile (the project nodes' sensor/command
 QoS). The sim resends a round that got no complete answer within ``--timeout`` s and counts
@@ -37,6 +44,7 @@ import rclpy  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
+from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
 
@@ -60,8 +68,13 @@ def stamp_of(k: int):
 
 
 class BareSim(Node):
-    def __init__(self, n_vessels: int, rounds: int, warmup: int, timeout: float):
+    def __init__(self, n_vessels: int, rounds: int, warmup: int, timeout: float, topology: str = "bare"):
         super().__init__("bare_sim")
+        self.goal_pub = self.create_publisher(PoseStamped, "leader/goal", QOS) if topology == "ours" else None
+        self.goal = PoseStamped()
+        self.goal.header.frame_id = "map"
+        self.goal.pose.position.x = 200.0
+        self.goal.pose.orientation.w = 1.0
         self.names = [vessel_name(i) for i in range(n_vessels)]
         self.n = n_vessels
         self.rounds, self.warmup, self.timeout = rounds, warmup, timeout
@@ -100,11 +113,18 @@ class BareSim(Node):
         self.watchdog = self.create_timer(max(0.05, timeout / 4), self._watchdog)
 
     def ready(self) -> bool:
-        return (all(p.get_subscription_count() > 0 for p in self.scan_pubs + self.odom_pubs)
+        # with --topology ours the leader's odom has the leader and every follower as readers
+        odom_readers = [self.n if (self.goal_pub is not None and i == 0) else 1 for i in range(self.n)]
+        return (all(p.get_subscription_count() > 0 for p in self.scan_pubs)
+                and all(p.get_subscription_count() >= m for p, m in zip(self.odom_pubs, odom_readers))
+                and (self.goal_pub is None or self.goal_pub.get_subscription_count() > 0)
                 and all(s.get_publisher_count() > 0 for s in self.cmd_subs))
 
     def _publish_round(self) -> None:
         stamp = self.stamp
+        if self.goal_pub is not None:  # first, as our sim sends it
+            self.goal.header.stamp = stamp
+            self.goal_pub.publish(self.goal)
         for i in range(self.n):
             s, o = self.scans[i], self.odoms[i]
             s.header.stamp = stamp
@@ -165,7 +185,7 @@ class BareSim(Node):
 
 
 class BareAgent(Node):
-    def __init__(self, i: int):
+    def __init__(self, i: int, topology: str = "bare"):
         super().__init__(f"bare_agent_{i}")
         v = vessel_name(i)
         self.pub = self.create_publisher(JointState, f"{v}/cmd", QOS)
@@ -173,6 +193,14 @@ class BareAgent(Node):
         self.create_subscription(Odometry, f"{v}/odom", self._on_odom, QOS)
         self.scan_stamp = None
         self.odom_stamp = None
+        # the third message of --topology ours: the leader's goal, or a follower's leader/odom
+        self.third_stamp = None
+        if topology == "ours":
+            if i == 0:
+                self.create_subscription(PoseStamped, "leader/goal", self._on_third, QOS)
+            else:
+                self.create_subscription(Odometry, "leader/odom", self._on_third, QOS)
+        self.needs_third = topology == "ours"
         self.answered = None
         self.cmd = JointState()
         self.cmd.name = ["rudder", "surge"]
@@ -192,8 +220,13 @@ class BareAgent(Node):
         self.odom_stamp = self._key(msg.header.stamp)
         self._maybe_answer(msg.header.stamp)
 
+    def _on_third(self, msg) -> None:
+        self.third_stamp = self._key(msg.header.stamp)
+        self._maybe_answer(msg.header.stamp)
+
     def _maybe_answer(self, stamp) -> None:
-        if self.scan_stamp == self.odom_stamp and self.scan_stamp != self.answered:
+        if (self.scan_stamp == self.odom_stamp and self.scan_stamp != self.answered
+                and (not self.needs_third or self.third_stamp == self.scan_stamp)):
             # "policy": a trivial function of the observation, as cheap as possible
             self.cmd.header.stamp = stamp
             self.pub.publish(self.cmd)
@@ -202,7 +235,7 @@ class BareAgent(Node):
 
 def run_sim(args) -> int:
     rclpy.init()
-    node = BareSim(args.vessels, args.rounds, args.warmup, args.timeout)
+    node = BareSim(args.vessels, args.rounds, args.warmup, args.timeout, args.topology)
     ex = make_executor(args.executor)
     ex.add_node(node)
     try:
@@ -241,7 +274,7 @@ def run_sim(args) -> int:
 
 def run_agents(args) -> int:
     rclpy.init()
-    nodes = [BareAgent(i) for i in args.ids]
+    nodes = [BareAgent(i, args.topology) for i in args.ids]
     ex = make_executor(args.executor)
     for n in nodes:
         ex.add_node(n)
@@ -276,9 +309,13 @@ def main(argv=None) -> int:
     s.add_argument("--discovery-timeout", type=float, default=30.0)
     s.add_argument("--run-timeout", type=float, default=300.0)
     s.add_argument("--executor", choices=("single", "events"), default="single")
+    s.add_argument("--topology", choices=("bare", "ours"), default="bare",
+                    help="bare: scan and odom per vessel; ours: plus leader/goal and every follower taking leader/odom")
     a = sub.add_parser("agents")
     a.add_argument("--ids", type=int, nargs="+", required=True)
     a.add_argument("--executor", choices=("single", "events"), default="single")
+    a.add_argument("--topology", choices=("bare", "ours"), default="bare",
+                    help="bare: scan and odom per vessel; ours: plus leader/goal and every follower taking leader/odom")
     args = ap.parse_args(argv)
     return run_sim(args) if args.role == "sim" else run_agents(args)
 

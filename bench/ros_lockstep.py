@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/ros_lockstep.py [--repeats 3] [--rounds 2000] [--steps 1500]
         [--executors single events] [--layouts procs one] [--ours-executor events|single]
-        [--no-ours] [--json out/ros_lockstep.json]
+        [--topologies bare ours] [--no-ours] [--json out/ros_lockstep.json]
 
 *Bare* (``bench/bare_lockstep_agents.py``): a sim process publishes, per round and per vessel,
 a 24-range ``LaserScan`` and an ``Odometry`` stamped with the round's time and waits until all
@@ -10,6 +10,10 @@ a 24-range ``LaserScan`` and an ``Odometry`` stamped with the round's time and w
 processes (``procs``) or as 7 nodes in one process (``one``), with rclpy's
 SingleThreadedExecutor (``single``) or ``rclpy.experimental.EventsExecutor`` (``events``).
 Nothing but transport and executor: the floor under any lockstep sim in rclpy.
+``--topologies bare ours`` also runs the bare lockstep on ours' topics (``leader/goal`` to the
+leader, ``leader/odom`` to every follower: 21 deliveries a round against 14), reported as
+``bare <executor>/<layout>/ours-topology`` with ours' ratio to it beside the plain one: the part
+of the gap that is the topic design rather than our nodes' work.
 
 *Ours*: ``sim_node`` (``mode:=lockstep``, scenario ``six_dynamic``: 6 followers, 5 target
 ships), ``leader_node`` (LOS) and 6 ``follower_node`` (F-ORCA) processes, as a user would
@@ -52,6 +56,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _json_out import write_json  # noqa: E402
 from _ros_procs import (  # noqa: E402
     BENCH,
     REPO,
@@ -67,17 +72,25 @@ from _ros_procs import (  # noqa: E402
 N_VESSELS = 7
 
 
-def run_bare(env, log_dir: Path, executor: str, layout: str, rounds: int, warmup: int, tag: str) -> dict:
+def bare_key(executor: str, layout: str, topology: str = "bare") -> str:
+    """``summary`` key part of a bare configuration: ``events/procs`` as before for the plain
+    topology, ``events/procs/ours-topology`` for ours' topics."""
+    return f"{executor}/{layout}" + ("/ours-topology" if topology == "ours" else "")
+
+
+def run_bare(env, log_dir: Path, executor: str, layout: str, rounds: int, warmup: int, tag: str,
+             topology: str = "bare") -> dict:
     agents = BENCH / "bare_lockstep_agents.py"
+    topo = ("--topology", topology)
     with ProcessGroup(env, log_dir) as pg:
         if layout == "procs":
             for i in range(N_VESSELS):
-                pg.start_py(f"{tag}_agent{i}", str(agents), "agents", "--ids", str(i), "--executor", executor)
+                pg.start_py(f"{tag}_agent{i}", str(agents), "agents", "--ids", str(i), "--executor", executor, *topo)
         else:
             pg.start_py(f"{tag}_agents", str(agents), "agents", "--ids", *map(str, range(N_VESSELS)),
-                        "--executor", executor)
+                        "--executor", executor, *topo)
         sim = pg.start_py(f"{tag}_sim", str(agents), "sim", "--vessels", str(N_VESSELS), "--rounds", str(rounds),
-                          "--warmup", str(warmup), "--executor", executor)
+                          "--warmup", str(warmup), "--executor", executor, *topo)
         deadline = time.monotonic() + rounds / 20 + 120
         cpu_at_timed = None
         while sim.poll() is None:
@@ -96,7 +109,7 @@ def run_bare(env, log_dir: Path, executor: str, layout: str, rounds: int, warmup
             # CPU per timed round and process (from the TIMED line on; sampled every 0.1 s, so a
             # few ms of the warm-up or the end may be in it)
             base = cpu_at_timed or {}
-            per = {name.split("_", 4)[-1]: round((c - base.get(name, 0.0)) * 1e3 / n, 3) for name, c in cpu.items()}
+            per = {name[len(tag) + 1:]: round((c - base.get(name, 0.0)) * 1e3 / n, 3) for name, c in cpu.items()}
             res["cpu_ms_per_round"] = per
             res["cpu_ms_per_round_total"] = round(sum(per.values()), 3)
             res["cpu_from_start"] = cpu_at_timed is None
@@ -230,6 +243,9 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=int, default=100, help="rounds/steps before timing starts")
     ap.add_argument("--executors", nargs="+", default=["single", "events"], choices=["single", "events"])
     ap.add_argument("--layouts", nargs="+", default=["procs", "one"], choices=["procs", "one"])
+    ap.add_argument("--topologies", nargs="+", default=["bare"], choices=["bare", "ours"],
+                    help="the bare lockstep's topics: bare (scan + odom per vessel) and/or ours (plus leader/goal, "
+                         "and leader/odom to every follower: our nodes' topic design with a trivial answer)")
     ap.add_argument("--scenario", default="six_dynamic")
     ap.add_argument("--no-ours", action="store_true", help="bare transport only")
     ap.add_argument("--ours-executor", choices=["single", "events"], default="events",
@@ -253,17 +269,19 @@ def main(argv=None) -> int:
     execs = [e for e in args.executors if e != "events" or events_executor_available()]
     if len(execs) < len(args.executors):
         print("rclpy.experimental.EventsExecutor not available: skipped")
-    configs = [] if args.no_bare else [(e, lay) for e in execs for lay in args.layouts]
-    results: dict = {"machine": machine_info(), "args": vars(args), "bare": {f"{e}/{lay}": [] for e, lay in configs},
-                     "ours": [], "ratio": []}
+    configs = [] if args.no_bare else [(e, lay, t) for e in execs for lay in args.layouts for t in args.topologies]
+    results: dict = {"machine": machine_info(), "args": vars(args),
+                     "bare": {bare_key(e, lay, t): [] for e, lay, t in configs}, "ours": [], "ratio": [],
+                     "ratio_ours_topology": []}
     print(f"ROS_DOMAIN_ID={args.domain}, LOCALHOST discovery; logs in {log_dir}", flush=True)
     observer = None if args.no_ours else StatusObserver("/bench_ours", env, args.observer)
     try:
         for r in range(args.repeats):
-            for e, lay in configs:
-                res = run_bare(env, log_dir, e, lay, args.rounds, args.warmup, f"r{r}_bare_{e}_{lay}")
-                results["bare"][f"{e}/{lay}"].append(res)
-                print(f"[repeat {r + 1}] bare {e:6s} {lay:5s}: "
+            for e, lay, t in configs:
+                tag = f"r{r}_bare_{e}_{lay}" + ("_ours" if t == "ours" else "")
+                res = run_bare(env, log_dir, e, lay, args.rounds, args.warmup, tag, t)
+                results["bare"][bare_key(e, lay, t)].append(res)
+                print(f"[repeat {r + 1}] bare {e:6s} {lay:5s}" + (" (ours' topics)" if t == "ours" else "") + ": "
                       + (f"{res['rounds_per_s']:7.1f} rounds/s  (round p50 {res['round_ms_p50']:.2f} ms, "
                          f"p99 {res['round_ms_p99']:.2f} ms, misses {res['misses']}); CPU ms/round "
                          f"{_cpu_line(res['cpu_ms_per_round'])}" if "error" not in res
@@ -282,9 +300,15 @@ def main(argv=None) -> int:
                     b = bare[-1].get("rounds_per_s") if bare else None
                     ratio = res["steps_per_s"] / b if b else None
                     results["ratio"].append(ratio)
+                    bare_t = results["bare"].get(bare_key(args.ours_executor, "procs", "ours"), [])
+                    bt = bare_t[-1].get("rounds_per_s") if bare_t else None
+                    ratio_t = res["steps_per_s"] / bt if bt else None
+                    if bare_t:
+                        results["ratio_ours_topology"].append(ratio_t)
                     print(f"[repeat {r + 1}] ours (sim_node + leader_node + 6 follower_node, {args.ours_executor}): "
                           f"{res['steps_per_s']:7.1f} steps/s over {res['steps']} steps, misses {res['misses']}, "
                           f"stale {res['stale']}" + (f"; ratio to bare {ref} {ratio:.2f}" if ratio else "")
+                          + (f", to the same with ours' topics {ratio_t:.2f}" if ratio_t else "")
                           + f"; CPU ms/step {_cpu_line(res['cpu_ms_per_step'])}"
                           + f"; observer ({res['observer']}) {res['observer_cpu_ms_per_step']} ms/step", flush=True)
             save(results, args.json)  # partial results survive an interrupted run
@@ -298,7 +322,7 @@ def main(argv=None) -> int:
         xs = [x.get("rounds_per_s") for x in runs]
         summary[f"bare {key}"] = median(xs)
         summary[f"cpu_ms_per_round bare {key}"] = cpu = _median_cpu([x.get("cpu_ms_per_round") for x in runs])
-        print(f"  bare {key:14s} {median(xs) or float('nan'):7.1f} rounds/s  ({spread(xs)}); CPU ms/round "
+        print(f"  bare {key:28s} {median(xs) or float('nan'):7.1f} rounds/s  ({spread(xs)}); CPU ms/round "
               f"{_cpu_line(cpu)}")
     if results["ours"]:
         xs = [x.get("steps_per_s") for x in results["ours"]]
@@ -312,6 +336,11 @@ def main(argv=None) -> int:
             summary[f"ratio_ours_to_bare_{args.ours_executor}_procs"] = median(rs)
             print(f"  ratio ours / bare {args.ours_executor}/procs (per repeat, median): {median(rs):.2f} "
                   f"({min(rs):.2f}..{max(rs):.2f})")
+        rt = [x for x in results["ratio_ours_topology"] if x is not None]
+        if rt:
+            summary[f"ratio_ours_to_bare_{args.ours_executor}_procs_ours_topology"] = median(rt)
+            print(f"  ratio ours / bare {args.ours_executor}/procs with ours' topics (per repeat, median): "
+                  f"{median(rt):.2f} ({min(rt):.2f}..{max(rt):.2f})")
     results["summary"] = summary
     results["machine"]["loadavg_at_end"] = os.getloadavg()
     save(results, args.json)
@@ -337,9 +366,7 @@ def _cpu_line(cpu: dict) -> str:
 
 
 def save(results: dict, path: str | None) -> None:
-    if path:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(results, indent=2))
+    write_json(path, results, indent=2, say=False)
 
 
 if __name__ == "__main__":
