@@ -643,3 +643,27 @@ def test_empty_batch_and_no_neighbours():
                                 np.zeros((2, 0), bool), None, 1.0, 1.0, 0.1)
     np.testing.assert_array_equal(out, [[1.0, 0.0], [0.0, 2.0]])
     assert feas.all()
+
+
+@pytest.mark.parametrize("n_b", [1, 5, 100])  # 100: the parallel kernel
+def test_preshaped_entry_gives_orca_velocities_to_the_bit(n_b):
+    """scan_orca calls the kernel through orca_velocities_preshaped (no shape checks); it must give
+    exactly orca_velocities' velocities and feasibility, and raise its named error for a bad value."""
+    from usv_formation.core.orca import orca_velocities_preshaped
+
+    rng = np.random.default_rng(n_b)
+    k = 24
+    for _ in range(20):
+        args = (rng.normal(0, 10, (n_b, 2)), rng.normal(0, 2, (n_b, 2)), rng.normal(0, 3, (n_b, 2)),
+                np.full(n_b, 2.9), np.full(n_b, 5.0), rng.normal(0, 15, (n_b, k, 2)), rng.normal(0, 1, (n_b, k, 2)),
+                rng.uniform(0.2, 3.0, (n_b, k)), rng.uniform(0.0, 1.0, (n_b, k)), rng.random((n_b, k)) < 0.4)
+        ref = orca_velocities(*args, None, 10.0, 5.0, 0.5, neighbor_dist=30.0, max_neighbors=k)
+        got = orca_velocities_preshaped(*args, 10.0, 5.0, 0.5, 30.0, k)
+        assert np.array_equal(ref[0], got[0]) and np.array_equal(ref[1], got[1])
+    bad = list(args)
+    bad[2] = bad[2].copy()
+    bad[2][-1, 0] = np.nan
+    with pytest.raises(ValueError, match="argument 'pref' must be finite"):
+        orca_velocities(*bad, None, 10.0, 5.0, 0.5, neighbor_dist=30.0, max_neighbors=k)
+    with pytest.raises(ValueError, match="argument 'pref' must be finite"):
+        orca_velocities_preshaped(*bad, 10.0, 5.0, 0.5, 30.0, k)

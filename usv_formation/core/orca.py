@@ -1118,6 +1118,37 @@ def orca_velocities(pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_radius
     return out, feas
 
 
+def orca_velocities_preshaped(pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_radius, nb_resp, nb_mask,
+                              time_horizon: float, time_horizon_obst: float, time_step: float,
+                              neighbor_dist: float, max_neighbors: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`orca_velocities` without obstacles, for a caller that builds its arrays itself:
+    float64 (bool for ``nb_mask``), C-contiguous and of the documented shapes, ``nb_resp`` (B, K),
+    the four options plain positive numbers. The same kernel on the same arrays, so the same
+    velocities to the bit (``test_orca.py``); what it leaves out is only the shape and dtype checks,
+    which cost a single vessel's call (a node's step) twice the kernel. The kernel still checks
+    every value: a non-finite or out-of-range one raises :func:`orca_velocities`' ValueError,
+    naming the argument."""
+    n_b, k = nb_pos.shape[0], nb_pos.shape[1]
+    out = np.empty((n_b, 2), dtype=np.float64)
+    feas = np.empty(n_b, dtype=np.bool_)
+    bad = np.zeros(n_b, dtype=np.bool_)
+    if n_b == 0:
+        return out, feas
+    args = (pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_radius, nb_resp, nb_mask) + _EMPTY._arrays() + (
+        np.full(n_b, float(time_horizon)), np.full(n_b, float(time_horizon_obst)), np.full(n_b, float(time_step)),
+        np.full(n_b, float(neighbor_dist)), int(max_neighbors), out, feas, bad, _NO_LINES, _NO_COUNTS)
+    if n_b < _PARALLEL_MIN_BATCH:
+        _solve_range(0, n_b, *args)
+    else:
+        with _lock:
+            _solve_parallel(*args, _CHUNK)
+    if bad.any():  # name the argument as orca_velocities does
+        orca_velocities(pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_radius, nb_resp, nb_mask, None,
+                        time_horizon, time_horizon_obst, time_step, neighbor_dist, max_neighbors)
+        raise AssertionError("orca_velocities_preshaped: the kernel flagged a value that orca_velocities accepts")
+    return out, feas
+
+
 def _single_call(position, velocity, pref_velocity, radius, max_speed, nb_pos, nb_vel, nb_radius,
                  nb_resp, nb_mask, obstacles, time_horizon, time_horizon_obst, time_step,
                  neighbor_dist, max_neighbors, where):

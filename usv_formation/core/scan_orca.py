@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import formation as fm
-from .orca import orca_velocities
+from .orca import orca_velocities_preshaped
 from .senses import BEAM_ANGLES, FollowerSenses
 from .vessel import body_to_world
 
@@ -86,15 +86,20 @@ def scan_orca(senses: FollowerSenses, offsets_d, offsets_theta, fp, max_speed: f
     nb_pos = pos[..., None, :] + rr[..., None] * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
     N = E * F
     r_self = fp.vessel_radius + fp.radius_margin
-    flat = dict(pos=pos.reshape(N, 2), vel=vel.reshape(N, 2), nb_pos=nb_pos.reshape(N, B, 2), hit=hit.reshape(N, B))
+    c = np.ascontiguousarray
+    flat = dict(pos=c(pos.reshape(N, 2)), vel=c(vel.reshape(N, 2)), nb_pos=c(nb_pos.reshape(N, B, 2)),
+                hit=c(hit.reshape(N, B)))
 
     def solve(v_pref, idx=None):
+        # the arrays are built here, so orca_velocities' shape checks are skipped (a node's step
+        # is one vessel, where they cost twice the kernel); the kernel still checks every value
         sel = slice(None) if idx is None else idx
         n = flat["pos"][sel].shape[0]
-        return orca_velocities(flat["pos"][sel], flat["vel"][sel], v_pref, np.full(n, r_self), np.full(n, max_speed),
-                               flat["nb_pos"][sel], np.zeros((n, B, 2)), np.full((n, B), point_radius),
-                               np.ones((n, B)), flat["hit"][sel], None, fp.time_horizon, fp.time_horizon_obst,
-                               time_step, neighbor_dist=fp.neighbor_dist, max_neighbors=B)
+        return orca_velocities_preshaped(c(flat["pos"][sel]), c(flat["vel"][sel]), c(v_pref, dtype=np.float64),
+                                         np.full(n, float(r_self)), np.full(n, float(max_speed)),
+                                         c(flat["nb_pos"][sel]), np.zeros((n, B, 2)), np.full((n, B), float(point_radius)),
+                                         np.ones((n, B)), c(flat["hit"][sel]), float(fp.time_horizon),
+                                         float(fp.time_horizon_obst), float(time_step), float(fp.neighbor_dist), B)
 
     pref_f = pref.reshape(N, 2)
     v_new, feasible = solve(pref_f)
