@@ -29,6 +29,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from . import formation as fm
 from .orca import orca_velocities_preshaped
@@ -61,6 +62,54 @@ def place_from_leader(leader_eta, leader_nu, offsets_d, offsets_theta, min_cours
     return chi, expected, body_to_world(leader_eta[..., 2], leader_nu[..., :2])[..., :2]
 
 
+@njit(cache=True, error_model="numpy")
+def _prepare(leader_eta, leader_nu, eta, nu, ranges, offsets_d, offsets_theta, angles, chi, pref_gain,
+             max_speed, range_limit, lead_v, expected, pref, pos, vel, nb_pos, hit):
+    """Steps 1-2 and step 3's discs into the given arrays (flat ``N = E * F`` rows for ORCA), for
+    the path direction ``chi`` given: the rest of :func:`place_from_leader`, ``pos`` / ``vel`` (map
+    frame), the capped ``v_pref``, and per beam the hit flag and the hit point (the own position
+    where there is no return). ``chi`` comes from numpy (``formation.path_direction``): numpy's
+    ``arctan2`` is its own, not the C library's that numba calls, and differs in the last bit."""
+    E, F, B = ranges.shape
+    for e in range(E):
+        psi, u, v = leader_eta[e, 2], leader_nu[e, 0], leader_nu[e, 1]
+        # vessel.body_to_world
+        cl, sl = math.cos(psi), math.sin(psi)
+        lead_v[e, 0] = cl * u - sl * v
+        lead_v[e, 1] = sl * u + cl * v
+        for f in range(F):
+            n = e * F + f
+            ang = chi[e] + offsets_theta[f]  # formation.expected_positions
+            expected[e, f, 0] = leader_eta[e, 0] + offsets_d[f] * math.cos(ang)
+            expected[e, f, 1] = leader_eta[e, 1] + offsets_d[f] * math.sin(ang)
+            x, y, yaw = eta[e, f, 0], eta[e, f, 1], eta[e, f, 2]
+            pos[n, 0], pos[n, 1] = x, y
+            c, s = math.cos(yaw), math.sin(yaw)
+            vel[n, 0] = c * nu[e, f, 0] - s * nu[e, f, 1]
+            vel[n, 1] = s * nu[e, f, 0] + c * nu[e, f, 1]
+            px = lead_v[e, 0] + pref_gain * (expected[e, f, 0] - x)
+            py = lead_v[e, 1] + pref_gain * (expected[e, f, 1] - y)
+            sp = np.hypot(px, py)
+            den = np.maximum(sp, 1e-12)  # np.maximum / np.minimum: NaN stays NaN (ORCA then names it)
+            cap = np.minimum(1.0, max_speed / den)
+            pref[e, f, 0] = px * cap
+            pref[e, f, 1] = py * cap
+            for b in range(B):
+                rb = ranges[e, f, b]
+                h = np.isfinite(rb) and rb < range_limit and rb >= 0.0
+                hit[n, b] = h
+                rr = rb if h else 0.0
+                a = yaw + angles[b]
+                nb_pos[n, b, 0] = x + rr * math.cos(a)
+                nb_pos[n, b, 1] = y + rr * math.sin(a)
+
+
+def _per_follower(x, F: int) -> np.ndarray:
+    """An offset array as (F,) float64, contiguous (broadcast from a scalar or (1,) as numpy would)."""
+    x = np.asarray(x, dtype=np.float64)
+    return x if x.shape == (F,) and x.flags.c_contiguous else np.ascontiguousarray(np.broadcast_to(x, (F,)))
+
+
 def scan_orca(senses: FollowerSenses, offsets_d, offsets_theta, fp, max_speed: float, time_step: float,
               point_radius: float = 0.5, deadlock_bias_deg: float = 0.0, stop_speed: float = 0.15) -> ScanORCAResult:
     """Steps 1-4 of the module docstring for every follower of ``senses``.
@@ -70,35 +119,33 @@ def scan_orca(senses: FollowerSenses, offsets_d, offsets_theta, fp, max_speed: f
     ``time_step``: the control period (ORCA's step for overlapping discs)."""
     s = senses
     E, F = s.shape
-    chi, expected, lead_v = place_from_leader(s.leader_eta, s.leader_nu, offsets_d, offsets_theta,
-                                              fp.min_course_speed)
-    pos = s.eta[..., :2]
-    vel = body_to_world(s.eta[..., 2], s.nu[..., :2])[..., :2]
-    pref = lead_v[:, None, :] + fp.pref_gain * (expected - pos)
-    sp = np.hypot(pref[..., 0], pref[..., 1])
-    pref = pref * np.minimum(1.0, max_speed / np.maximum(sp, 1e-12))[..., None]
-    r = np.asarray(s.ranges, dtype=float)
+    r = np.ascontiguousarray(s.ranges, dtype=np.float64)
     B = r.shape[-1]
     angles = BEAM_ANGLES if B == len(BEAM_ANGLES) else 2 * math.pi * np.arange(B) / B
-    ang = s.eta[..., 2, None] + angles
-    hit = np.isfinite(r) & (r < s.range_max - 1e-6) & (r >= 0.0)
-    rr = np.where(hit, r, 0.0)
-    nb_pos = pos[..., None, :] + rr[..., None] * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
     N = E * F
-    r_self = fp.vessel_radius + fp.radius_margin
+    f64 = np.float64
     c = np.ascontiguousarray
-    flat = dict(pos=c(pos.reshape(N, 2)), vel=c(vel.reshape(N, 2)), nb_pos=c(nb_pos.reshape(N, B, 2)),
-                hit=c(hit.reshape(N, B)))
+    leader_eta, leader_nu = c(s.leader_eta, dtype=f64), c(s.leader_nu, dtype=f64)
+    chi = c(fm.path_direction(leader_eta, leader_nu, fp.min_course_speed), dtype=f64)
+    lead_v, expected = np.empty((E, 2)), np.empty((E, F, 2))
+    pref = np.empty((E, F, 2))
+    flat = dict(pos=np.empty((N, 2)), vel=np.empty((N, 2)), nb_pos=np.empty((N, B, 2)), hit=np.empty((N, B), np.bool_))
+    # steps 1-2 and the discs of step 3 in one kernel: as numpy expressions on (1, 1) arrays they
+    # were most of a node's step; the kernel does the same operations in the same order, so the
+    # same values to the bit (test_scan_orca.py checks it against the expressions)
+    _prepare(leader_eta, leader_nu, c(s.eta, dtype=f64), c(s.nu, dtype=f64), r,
+             _per_follower(offsets_d, F), _per_follower(offsets_theta, F), c(angles, dtype=f64),
+             chi, float(fp.pref_gain), float(max_speed), float(s.range_max) - 1e-6, lead_v, expected, pref,
+             flat["pos"], flat["vel"], flat["nb_pos"], flat["hit"])
+    flat.update(radius=np.full(N, float(fp.vessel_radius + fp.radius_margin)), max_speed=np.full(N, float(max_speed)),
+                nb_vel=np.zeros((N, B, 2)), nb_radius=np.full((N, B), float(point_radius)), nb_resp=np.ones((N, B)))
+    order = ("pos", "vel", "radius", "max_speed", "nb_pos", "nb_vel", "nb_radius", "nb_resp", "hit")
 
     def solve(v_pref, idx=None):
         # the arrays are built here, so orca_velocities' shape checks are skipped (a node's step
         # is one vessel, where they cost twice the kernel); the kernel still checks every value
-        sel = slice(None) if idx is None else idx
-        n = flat["pos"][sel].shape[0]
-        return orca_velocities_preshaped(c(flat["pos"][sel]), c(flat["vel"][sel]), c(v_pref, dtype=np.float64),
-                                         np.full(n, float(r_self)), np.full(n, float(max_speed)),
-                                         c(flat["nb_pos"][sel]), np.zeros((n, B, 2)), np.full((n, B), float(point_radius)),
-                                         np.ones((n, B)), c(flat["hit"][sel]), float(fp.time_horizon),
+        a = [flat[key] if idx is None else c(flat[key][idx]) for key in order]
+        return orca_velocities_preshaped(a[0], a[1], c(v_pref, dtype=f64), *a[2:], float(fp.time_horizon),
                                          float(fp.time_horizon_obst), float(time_step), float(fp.neighbor_dist), B)
 
     pref_f = pref.reshape(N, 2)
