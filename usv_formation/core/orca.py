@@ -1098,23 +1098,33 @@ def orca_velocities(pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_radius
                                  defer_value_checks=True)
     mn = _max_nb(max_neighbors, nb_pos.shape[1], where)
     obs = _obstacle_arrays(obstacles, where)
-    n_b = pos.shape[0]
+    arrays = (pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_radius, nb_resp, mask)
+    return _solve_batch(arrays, obs, (th, tho, dt, nd, mn),
+                        lambda: _check_values(*arrays, where),  # the kernel checks values per agent; name the argument
+                        "orca_velocities: input check of the kernel and _check_values disagree")
+
+
+def _solve_batch(arrays: tuple, obs: tuple, options: tuple, name_the_bad_value, disagreement: str):
+    """The kernel over a batch of kernel-ready ``arrays`` (pos .. nb_mask), obstacle arrays ``obs`` and
+    per-agent ``options`` (horizons, time step, neighbour distance, max neighbours): on one thread
+    for a small batch, in parallel for a large one. Where the kernel flags a value,
+    ``name_the_bad_value()`` raises the ValueError naming it (``disagreement`` if it does not)."""
+    n_b = arrays[0].shape[0]
     out = np.empty((n_b, 2), dtype=np.float64)
     feas = np.empty(n_b, dtype=np.bool_)
     bad = np.zeros(n_b, dtype=np.bool_)
     if n_b == 0:
         return out, feas
-    args = (pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_radius, nb_resp, mask) + obs + (
-        th, tho, dt, nd, mn, out, feas, bad, _NO_LINES, _NO_COUNTS)
+    args = arrays + obs + options + (out, feas, bad, _NO_LINES, _NO_COUNTS)
     if n_b < _PARALLEL_MIN_BATCH:
         _solve_range(0, n_b, *args)
     else:
         # numba's workqueue threading layer must not be entered from two threads at once
         with _lock:
             _solve_parallel(*args, _CHUNK)
-    if bad.any():  # the kernel checks values per agent; name the argument here
-        _check_values(pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_radius, nb_resp, mask, where)
-        raise AssertionError("orca_velocities: input check of the kernel and _check_values disagree")
+    if bad.any():
+        name_the_bad_value()
+        raise AssertionError(disagreement)
     return out, feas
 
 
@@ -1128,25 +1138,15 @@ def orca_velocities_preshaped(pos, vel, pref, radius, max_speed, nb_pos, nb_vel,
     which cost a single vessel's call (a node's step) twice the kernel. The kernel still checks
     every value: a non-finite or out-of-range one raises :func:`orca_velocities`' ValueError,
     naming the argument."""
-    n_b, k = nb_pos.shape[0], nb_pos.shape[1]
-    out = np.empty((n_b, 2), dtype=np.float64)
-    feas = np.empty(n_b, dtype=np.bool_)
-    bad = np.zeros(n_b, dtype=np.bool_)
-    if n_b == 0:
-        return out, feas
-    args = (pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_radius, nb_resp, nb_mask) + _EMPTY._arrays() + (
-        np.full(n_b, float(time_horizon)), np.full(n_b, float(time_horizon_obst)), np.full(n_b, float(time_step)),
-        np.full(n_b, float(neighbor_dist)), int(max_neighbors), out, feas, bad, _NO_LINES, _NO_COUNTS)
-    if n_b < _PARALLEL_MIN_BATCH:
-        _solve_range(0, n_b, *args)
-    else:
-        with _lock:
-            _solve_parallel(*args, _CHUNK)
-    if bad.any():  # name the argument as orca_velocities does
-        orca_velocities(pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_radius, nb_resp, nb_mask, None,
-                        time_horizon, time_horizon_obst, time_step, neighbor_dist, max_neighbors)
-        raise AssertionError("orca_velocities_preshaped: the kernel flagged a value that orca_velocities accepts")
-    return out, feas
+    n_b = nb_pos.shape[0]
+    arrays = (pos, vel, pref, radius, max_speed, nb_pos, nb_vel, nb_radius, nb_resp, nb_mask)
+    options = (np.full(n_b, float(time_horizon)), np.full(n_b, float(time_horizon_obst)),
+               np.full(n_b, float(time_step)), np.full(n_b, float(neighbor_dist)), int(max_neighbors))
+    # a flagged value (or option): orca_velocities' own checks name it
+    return _solve_batch(arrays, _EMPTY._arrays(), options,
+                        lambda: orca_velocities(*arrays, None, time_horizon, time_horizon_obst, time_step,
+                                                neighbor_dist, max_neighbors),
+                        "orca_velocities_preshaped: the kernel flagged a value that orca_velocities accepts")
 
 
 def _single_call(position, velocity, pref_velocity, radius, max_speed, nb_pos, nb_vel, nb_radius,
