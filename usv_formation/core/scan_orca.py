@@ -129,29 +129,29 @@ def scan_orca(senses: FollowerSenses, offsets_d, offsets_theta, fp, max_speed: f
     chi = c(fm.path_direction(leader_eta, leader_nu, fp.min_course_speed), dtype=f64)
     lead_v, expected = np.empty((E, 2)), np.empty((E, F, 2))
     pref = np.empty((E, F, 2))
-    flat = dict(pos=np.empty((N, 2)), vel=np.empty((N, 2)), nb_pos=np.empty((N, B, 2)), hit=np.empty((N, B), np.bool_))
+    pos, vel, nb_pos, hit = np.empty((N, 2)), np.empty((N, 2)), np.empty((N, B, 2)), np.empty((N, B), np.bool_)
     # steps 1-2 and the discs of step 3 in one kernel: as numpy expressions on (1, 1) arrays they
     # were most of a node's step; the kernel does the same operations in the same order, so the
     # same values to the bit (test_scan_orca.py checks it against the expressions)
     _prepare(leader_eta, leader_nu, c(s.eta, dtype=f64), c(s.nu, dtype=f64), r,
              _per_follower(offsets_d, F), _per_follower(offsets_theta, F), c(angles, dtype=f64),
              chi, float(fp.pref_gain), float(max_speed), float(s.range_max) - 1e-6, lead_v, expected, pref,
-             flat["pos"], flat["vel"], flat["nb_pos"], flat["hit"])
-    flat.update(radius=np.full(N, float(fp.vessel_radius + fp.radius_margin)), max_speed=np.full(N, float(max_speed)),
-                nb_vel=np.zeros((N, B, 2)), nb_radius=np.full((N, B), float(point_radius)), nb_resp=np.ones((N, B)))
-    order = ("pos", "vel", "radius", "max_speed", "nb_pos", "nb_vel", "nb_radius", "nb_resp", "hit")
+             pos, vel, nb_pos, hit)
+    # ORCA's arrays but v_pref, in its argument order (pref goes in after vel)
+    arrays = (pos, vel, np.full(N, float(fp.vessel_radius + fp.radius_margin)), np.full(N, float(max_speed)), nb_pos,
+              np.zeros((N, B, 2)), np.full((N, B), float(point_radius)), np.ones((N, B)), hit)
 
     def solve(v_pref, idx=None):
         # the arrays are built here, so orca_velocities' shape checks are skipped (a node's step
         # is one vessel, where they cost twice the kernel); the kernel still checks every value
-        a = [flat[key] if idx is None else c(flat[key][idx]) for key in order]
+        a = arrays if idx is None else [c(x[idx]) for x in arrays]
         return orca_velocities_preshaped(a[0], a[1], c(v_pref, dtype=f64), *a[2:], float(fp.time_horizon),
                                          float(fp.time_horizon_obst), float(time_step), float(fp.neighbor_dist), B)
 
     pref_f = pref.reshape(N, 2)
     v_new, feasible = solve(pref_f)
     biased = np.zeros(N, dtype=bool)
-    k = flat["hit"].sum(axis=-1)
+    k = hit.sum(axis=-1)
     if deadlock_bias_deg:
         sp_pref = np.hypot(pref_f[:, 0], pref_f[:, 1])
         blocked = (k > 0) & (sp_pref > stop_speed) & (np.hypot(v_new[:, 0], v_new[:, 1]) < 0.5 * sp_pref)
