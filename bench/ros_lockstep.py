@@ -295,14 +295,11 @@ def main(argv=None) -> int:
                 if "error" in res:
                     print(f"[repeat {r + 1}] ours: ERROR {res['error']}\n{res.get('log', '')}", flush=True)
                 else:
-                    ref = f"{args.ours_executor}/procs"
-                    bare = results["bare"].get(ref, [])
-                    b = bare[-1].get("rounds_per_s") if bare else None
-                    ratio = res["steps_per_s"] / b if b else None
+                    ref = bare_key(args.ours_executor, "procs")
+                    ratio = _ratio_to_latest(res, results["bare"].get(ref, []))
                     results["ratio"].append(ratio)
                     bare_t = results["bare"].get(bare_key(args.ours_executor, "procs", "ours"), [])
-                    bt = bare_t[-1].get("rounds_per_s") if bare_t else None
-                    ratio_t = res["steps_per_s"] / bt if bt else None
+                    ratio_t = _ratio_to_latest(res, bare_t)
                     if bare_t:
                         results["ratio_ours_topology"].append(ratio_t)
                     print(f"[repeat {r + 1}] ours (sim_node + leader_node + 6 follower_node, {args.ours_executor}): "
@@ -363,6 +360,12 @@ def _cpu_line(cpu: dict) -> str:
         return "-"
     return ", ".join(f"{k} {v:.2f}" for k, v in cpu.items() if v is not None) + (
         "" if "total" in cpu else f"; total {sum(v for v in cpu.values() if v is not None):.2f}")
+
+
+def _ratio_to_latest(ours: dict, bare_runs: list[dict]) -> float | None:
+    """Ours' steps/s over the rounds/s of this repeat's bare run (the latest); None without one."""
+    b = bare_runs[-1].get("rounds_per_s") if bare_runs else None
+    return ours["steps_per_s"] / b if b else None
 
 
 def save(results: dict, path: str | None) -> None:
